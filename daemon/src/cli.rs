@@ -1,0 +1,83 @@
+//! The command line of `hvla`: one binary, one subcommand per mode.
+
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+use hvla_drivers::protocol::{FirmwareProfile, FirmwareVersion};
+
+use crate::can_tool;
+
+/// hvla: the on-robot runtime for the H-VLA policy on AgileX PiPER arms.
+#[derive(Debug, Parser)]
+#[command(name = "hvla", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Tools for people debugging a PiPER CAN bus.
+    #[command(subcommand)]
+    Can(CanCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum CanCommand {
+    /// Decode frames given as candump's compact `ID#HEXDATA` (arguments, or one per line on stdin) into JSON lines.
+    ///
+    /// Each output line answers the input line at the same position: a decoded object, or
+    /// {"error": ..., "input": ...}. Exits 1 if any line failed.
+    Decode(DecodeArgs),
+    /// Encode JSON objects as `hvla can decode` prints them (arguments, or one per line on stdin) into `ID#HEXDATA`.
+    ///
+    /// `*_raw` fields win over physical ones, so decode → encode reproduces every frame exactly; an
+    /// object without raw fields is checked against what the protocol allows. Exits 1 if any line failed.
+    Encode(EncodeArgs),
+}
+
+/// Options shared by decode and encode.
+#[derive(Debug, Args)]
+pub struct ProtocolArgs {
+    /// Firmware version of the arm, e.g. S-V1.8-8 (selects the newer MIT frame layout). Default: the
+    /// layout the official SDK speaks (8-bit MIT torque with CRC).
+    #[arg(long, value_name = "VERSION")]
+    pub firmware: Option<FirmwareVersion>,
+}
+
+impl ProtocolArgs {
+    pub fn profile(&self) -> FirmwareProfile {
+        self.firmware.map_or(FirmwareProfile::SDK_DEFAULT, FirmwareProfile::for_version)
+    }
+}
+
+#[derive(Debug, Args)]
+pub struct DecodeArgs {
+    #[command(flatten)]
+    pub protocol: ProtocolArgs,
+    /// Frames such as `2A5#00015F90FFFFFFFF`; with none, reads lines from stdin. A candump -L line
+    /// (`(1700000000.000000) can_left 2A5#...`) is accepted too.
+    pub frames: Vec<String>,
+}
+
+#[derive(Debug, Args)]
+pub struct EncodeArgs {
+    #[command(flatten)]
+    pub protocol: ProtocolArgs,
+    /// JSON objects; with none, reads lines from stdin.
+    pub objects: Vec<String>,
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> ExitCode {
+    match cli.command {
+        Command::Can(CanCommand::Decode(args)) => {
+            let profile = args.protocol.profile();
+            can_tool::run_lines(&args.frames, |line| can_tool::decode_line(line, &profile))
+        }
+        Command::Can(CanCommand::Encode(args)) => {
+            let profile = args.protocol.profile();
+            can_tool::run_lines(&args.objects, |line| can_tool::encode_line(line, &profile))
+        }
+    }
+}

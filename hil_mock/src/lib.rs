@@ -1,0 +1,1 @@
+//! Hardware-in-the-loop mock: simulated PiPER followers and leaders that speak the real CAN protocol, with fault injection.

@@ -1,0 +1,1 @@
+//! Cross-crate integration and scenario tests; the tests live in `tests/tests/`.
