@@ -14,13 +14,8 @@ use nalgebra::{Isometry3, Point3, SMatrix, Translation3, Unit, UnitQuaternion, V
 use serde::{Deserialize, Serialize};
 
 use crate::kinematics::{ArmFrames, ArmModel, ArmSide, FingerJoint, LinkId, two_arm_point_jacobian};
-use geometry::{
-    Capsule, ClosestPoints, OrientedBox, Plane, Segment, closest_points_segment_box, closest_points_segment_plane,
-    closest_points_segment_segment, nearest_face_normal,
-};
-
-/// Below this witness separation (m) the normal is taken from the previous tick (SPEC §5).
-pub const NORMAL_FALLBACK_M: f64 = 1e-9;
+pub use geometry::NORMAL_FALLBACK_M;
+use geometry::{Capsule, OrientedBox, Plane, Segment, Separation, capsule_box, capsule_capsule, capsule_plane};
 
 // ---------------------------------------------------------------------------------------------------------------
 // Identities
@@ -320,8 +315,9 @@ pub struct WorkspaceBoxConfig {
 }
 
 impl Default for WorkspaceBoxConfig {
-    /// Beyond the PiPER's reach (0.63 m from the J2 centre, plus the gripper) and its influence distance, so
-    /// the default never binds; set the real limits of the cell in config.
+    /// Beyond the PiPER's reach (about 0.82 m from the J2 centre, 0.123 m up, to the gripper capsule's far end)
+    /// plus the workspace class's d_infl (0.135 m), so the default never binds; set the cell's real limits in
+    /// config.
     fn default() -> Self {
         Self { enabled: true, min_m: [-1.0, -1.0, -0.2], max_m: [1.0, 1.0, 1.2] }
     }
@@ -372,19 +368,27 @@ impl Default for ExclusionConfig {
                 [Link6, Gripper],
                 [Link5, Gripper],
                 // The wrist: link3 ends at the wrist centre where link4 and link5 start, and link4, link6 and the
-                // gripper all sit on the J6 axis through it, so with |J5| ≤ 70° these distances are fixed by
-                // construction (or zero): a row could never change them, only block the arm.
+                // gripper sit on the J6 axis through it, so within |J5| ≤ 70° these distances are fixed by the
+                // construction (link3–link5 overlap at the shared centre; the others never come within d_safe):
+                // a row could not change them, only take a row slot.
                 [Link3, Link5],
                 [Link3, Link6],
                 [Link3, Gripper],
                 [Link4, Link6],
                 [Link4, Gripper],
-                // At the rest pose (q = 0, on the J2/J3 limits) the forearm and wrist lie folded on the upper arm
-                // and above the turret, a few mm apart: the distance depends on q3 alone and is smallest at the
-                // J3 limit, which the joint-limit rows already hold. Checked with d_safe they would keep the arm
-                // from ever parking.
-                [Link2, Link4],
+                // link2 pivots on J2, 0.123 m up, right on top of the base: its root always overlaps the base
+                // capsule, and joint2's range [0, π] keeps the rest of it above.
+                [BaseLink, Link2],
+                // The rest fold (q = 0, on the J2/J3 limits): the forearm, the J5 housing (link4) and the J6
+                // housing (link5) lie on the upper arm and over the turret 5–21 mm apart, inside d_safe (MoveIt
+                // would call these "in collision by default"). Checked, they would keep the arm from ever parking
+                // and trip the measured-distance stop at rest. The wrist folding down into the turret or the upper
+                // arm is still caught by link6 and the gripper against base_link, link1 and link2.
                 [Link1, Link3],
+                [Link1, Link4],
+                [Link1, Link5],
+                [Link2, Link4],
+                [Link2, Link5],
             ],
             // SPEC §5: base_link/link1/link2 never reach the table; the gripper is its two fingers there.
             table: vec![BaseLink, Link1, Link2, Gripper],
@@ -789,6 +793,8 @@ pub struct CollisionScene {
     fingers: Option<Fingers>,
     table: Option<Plane>,
     obstacles: Vec<OrientedBox>,
+    /// Bounding sphere (centre, radius) of each obstacle, for the query's cheap rejection.
+    obstacle_spheres: Vec<(Point3<f64>, f64)>,
     pairs: Vec<PairSpec>,
     classes: [ClassParams; 5],
 }
@@ -992,7 +998,11 @@ impl CollisionScene {
             return Err(CollisionConfigError::TooManyPairs { count: pairs.len() });
         }
 
-        Ok(Self { capsules_link, fingers, table, obstacles, pairs, classes })
+        let obstacle_spheres = obstacles
+            .iter()
+            .map(|o| (Point3::from(o.world_T_box.translation.vector), o.half_extents_m.norm()))
+            .collect();
+        Ok(Self { capsules_link, fingers, table, obstacles, obstacle_spheres, pairs, classes })
     }
 
     /// The fixed pair table; a candidate's `pair_index` points into it.
@@ -1067,54 +1077,61 @@ impl CollisionScene {
         posed: &PosedCapsules,
         normals: &mut PairNormals,
     ) -> Candidate {
+        let sep = self.separation(pair_index, frames, posed, normals);
+        self.candidate(pair_index, &sep)
+    }
+
+    fn separation(
+        &self,
+        pair_index: usize,
+        frames: &[ArmFrames; 2],
+        posed: &PosedCapsules,
+        normals: &mut PairNormals,
+    ) -> Separation {
         let spec = &self.pairs[pair_index];
         let a = posed.get(spec.id.a);
-        let link_a = LinkRef { arm: spec.id.a.arm, link: spec.id.a.body.link() };
         let prev = normals.get(pair_index);
-        let (cp, normal, r_b, link_b) = match spec.geometry {
-            PairGeometry::Capsules(b_ref) => {
-                let b = posed.get(b_ref);
-                let cp = closest_points_segment_segment(&a.segment, &b.segment);
-                let n = normal_or_fallback(&cp, prev, || a.segment.at(0.5) - b.segment.at(0.5));
-                let link_b = LinkRef { arm: b_ref.arm, link: b_ref.body.link() };
-                (cp, n, b.radius_m, Some(link_b))
-            }
-            PairGeometry::WorldPlane(plane) => {
-                let cp = closest_points_segment_plane(&a.segment, &plane);
-                (cp, plane.normal.into_inner(), 0.0, None)
-            }
+        let sep = match spec.geometry {
+            PairGeometry::Capsules(b_ref) => capsule_capsule(a, posed.get(b_ref), prev),
+            PairGeometry::WorldPlane(plane) => capsule_plane(a, &plane),
             PairGeometry::BasePlane(arm, plane_base) => {
-                let plane = plane_base.transformed(frames[arm.index()].world_T(LinkId::BaseLink));
-                let cp = closest_points_segment_plane(&a.segment, &plane);
-                (cp, plane.normal.into_inner(), 0.0, None)
+                capsule_plane(a, &plane_base.transformed(frames[arm.index()].world_T(LinkId::BaseLink)))
             }
-            PairGeometry::Obstacle(k) => {
-                let obb = &self.obstacles[k];
-                let cp = closest_points_segment_box(&a.segment, obb);
-                let n = normal_or_fallback(&cp, prev, || nearest_face_normal(obb, &cp.p_a));
-                (cp, n, 0.0, None)
-            }
+            PairGeometry::Obstacle(k) => capsule_box(a, &self.obstacles[k], prev),
         };
         if let Some(slot) = normals.normals.get_mut(pair_index) {
-            *slot = normal;
+            *slot = sep.normal;
         }
+        sep
+    }
+
+    fn candidate(&self, pair_index: usize, sep: &Separation) -> Candidate {
+        let spec = &self.pairs[pair_index];
+        let link_b = match spec.geometry {
+            PairGeometry::Capsules(b) => Some(LinkRef { arm: b.arm, link: b.body.link() }),
+            _ => None,
+        };
         Candidate {
             pair_index: pair_index as u16,
             pair: spec.id,
             class: spec.class,
             params: self.classes[spec.class.index()],
-            p_a_world: cp.p_a,
-            p_b_world: cp.p_b,
-            link_a,
+            p_a_world: sep.p_a,
+            p_b_world: sep.p_b,
+            link_a: LinkRef { arm: spec.id.a.arm, link: spec.id.a.body.link() },
             link_b,
-            normal_world: normal,
-            distance_m: cp.distance_m - a.radius_m - r_b,
+            normal_world: sep.normal,
+            distance_m: sep.distance_m,
         }
     }
 
     /// Every pair within its class's d_infl, written into `out` (cleared first). `frames` are both arms' frames
-    /// in the world, `gripper_stroke_m` each jaw opening, `normals` the memory for coincident witnesses (updated
-    /// for every pair). No allocation.
+    /// in the world, `gripper_stroke_m` each jaw opening, `normals` the memory for coincident witnesses. No
+    /// allocation.
+    ///
+    /// Pairs whose bounding spheres are already d_infl apart are skipped without the exact test (their d can
+    /// only be larger); their stored normal is then left as it was, which is harmless: witnesses can only
+    /// coincide after the pair has come through the influence zone, where it is evaluated every tick.
     pub fn query<const N: usize>(
         &self,
         frames: &[ArmFrames; 2],
@@ -1124,10 +1141,35 @@ impl CollisionScene {
     ) {
         out.clear();
         let posed = self.posed_capsules(frames, gripper_stroke_m);
-        for i in 0..self.pairs.len() {
-            let c = self.evaluate_pair(i, frames, &posed, normals);
-            if c.distance_m < c.params.d_infl_m {
-                out.push(c);
+        // Bounding sphere of each capsule: centre at the axis midpoint, radius half the axis plus r.
+        let mut spheres = [[(Point3::origin(), 0.0); 10]; 2];
+        for (arm_spheres, arm_capsules) in spheres.iter_mut().zip(&posed.capsules) {
+            for (sphere, c) in arm_spheres.iter_mut().zip(arm_capsules) {
+                let half = 0.5 * (c.segment.b - c.segment.a);
+                *sphere = (c.segment.a + half, half.norm() + c.radius_m);
+            }
+        }
+        let sphere = |b: BodyRef| spheres[b.arm.index()][b.body.index()];
+        for (i, spec) in self.pairs.iter().enumerate() {
+            let d_infl = self.classes[spec.class.index()].d_infl_m;
+            let (ca, ra) = sphere(spec.id.a);
+            let lower_bound = match spec.geometry {
+                PairGeometry::Capsules(b) => {
+                    let (cb, rb) = sphere(b);
+                    (ca - cb).norm() - ra - rb
+                }
+                PairGeometry::Obstacle(k) => {
+                    let (cb, rb) = self.obstacle_spheres[k];
+                    (ca - cb).norm() - ra - rb
+                }
+                PairGeometry::WorldPlane(_) | PairGeometry::BasePlane(..) => f64::NEG_INFINITY,
+            };
+            if lower_bound >= d_infl {
+                continue;
+            }
+            let sep = self.separation(i, frames, &posed, normals);
+            if sep.distance_m < d_infl {
+                out.push(self.candidate(i, &sep));
             }
         }
     }
@@ -1146,23 +1188,4 @@ fn body_key(b: BodyId) -> &'static str {
         BodyId::Finger1 => "finger1",
         BodyId::Finger2 => "finger2",
     }
-}
-
-/// (p_a − p_b) normalized; when the witnesses coincide, the previous normal, else `guess`, else +z.
-fn normal_or_fallback(
-    cp: &ClosestPoints,
-    prev: Option<Vector3<f64>>,
-    guess: impl FnOnce() -> Vector3<f64>,
-) -> Vector3<f64> {
-    let d = cp.p_a - cp.p_b;
-    let len = d.norm();
-    if len >= NORMAL_FALLBACK_M {
-        return d / len;
-    }
-    if let Some(n) = prev {
-        return n;
-    }
-    let g = guess();
-    let gl = g.norm();
-    if gl > 1e-12 { g / gl } else { Vector3::z() }
 }

@@ -527,9 +527,8 @@ impl ArmModel {
     /// The flange (link6) in the arm's base frame.
     pub fn base_T_flange(&self, q_fw_rad: &[f64; JOINT_COUNT]) -> Isometry3<f64> {
         let mut base_T_link = Isometry3::identity();
-        for i in 0..JOINT_COUNT {
-            base_T_link =
-                base_T_link * self.parent_T_joint[i] * UnitQuaternion::from_axis_angle(&self.axis[i], q_fw_rad[i]);
+        for ((parent_T_joint, axis), q) in self.parent_T_joint.iter().zip(&self.axis).zip(q_fw_rad) {
+            base_T_link = base_T_link * parent_T_joint * UnitQuaternion::from_axis_angle(axis, *q);
         }
         base_T_link
     }

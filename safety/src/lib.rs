@@ -5,4 +5,7 @@
 
 pub mod collision;
 pub mod firmware;
+pub mod ik;
 pub mod kinematics;
+pub mod projection;
+pub mod supervisor;
