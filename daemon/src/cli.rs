@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 use hvla_drivers::protocol::{FirmwareProfile, FirmwareVersion};
 
-use crate::can_tool;
+use crate::{can_dump, can_tool};
 
 /// hvla: the on-robot runtime for the H-VLA policy on AgileX PiPER arms.
 #[derive(Debug, Parser)]
@@ -34,6 +34,12 @@ pub enum CanCommand {
     /// `*_raw` fields win over physical ones, so decode → encode reproduces every frame exactly; an
     /// object without raw fields is checked against what the protocol allows. Exits 1 if any line failed.
     Encode(EncodeArgs),
+    /// Print a live bus as JSON lines (the objects of `decode`, with the receive time `t_s`), and
+    /// per-ID rates, counters and bus state changes on stderr.
+    ///
+    /// Ends after --count frames or --duration-s seconds, on Ctrl-C, or (exit 1) when a socketcand
+    /// connection is lost.
+    Dump(can_dump::DumpArgs),
 }
 
 /// Options shared by decode and encode.
@@ -79,5 +85,6 @@ pub fn run(cli: Cli) -> ExitCode {
             let profile = args.protocol.profile();
             can_tool::run_lines(&args.objects, |line| can_tool::encode_line(line, &profile))
         }
+        Command::Can(CanCommand::Dump(args)) => can_dump::run(&args),
     }
 }

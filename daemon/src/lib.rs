@@ -1,4 +1,5 @@
 //! The hvla daemon: the command line, and (in later modules) the 200 Hz control loop, chunk execution, modes, config and telemetry.
 
+pub mod can_dump;
 pub mod can_tool;
 pub mod cli;

@@ -78,3 +78,53 @@ fn the_counter_counts() {
     assert!(allocations() > before);
     drop(v);
 }
+
+#[test]
+fn a_driver_tick_allocates_nothing() {
+    use hvla_drivers::arm::{FollowerCommand, FollowerFeedback, TxBatch, push_tick_commands};
+    use hvla_drivers::bus::{Bus, MemBus};
+    use hvla_drivers::leader::{LeaderReader, LeaderReaderConfig};
+    use hvla_drivers::protocol::GripperCode;
+    use hvla_drivers::time::{Clock, MonoTime, SimClock};
+    use std::time::Duration;
+
+    let profile = FirmwareProfile::SDK_DEFAULT;
+    let clock = SimClock::new(MonoTime::ZERO);
+    let mut eps = MemBus::endpoints("left", clock.clone(), 2, 256);
+    let mut arm = eps.pop().unwrap();
+    let mut host = eps.pop().unwrap();
+    let mut fb = FollowerFeedback::default();
+    let mut leader = LeaderReader::new(LeaderReaderConfig::default());
+    let mut batch = TxBatch::new();
+    let feedback: Vec<Frame> = (0x2A1..=0x2A8u16)
+        .chain(0x251..=0x256)
+        .chain(0x261..=0x266)
+        .map(|id| Frame::from_payload(id, [0x01; 8]))
+        .collect();
+    let cmd = FollowerCommand {
+        q_rad: [0.1; 6],
+        gripper_stroke_m: 0.02,
+        gripper_effort_n_m: 1.0,
+        gripper_code: GripperCode::Enable,
+        speed_pct: 100,
+    };
+    let before = allocations();
+    for _ in 0..200 {
+        for f in &feedback {
+            arm.send(f).unwrap();
+        }
+        clock.advance(Duration::from_millis(5));
+        while let Some(rx) = host.try_recv() {
+            let _ = fb.ingest(&rx, &profile);
+            let _ = leader.ingest(&rx, &profile);
+        }
+        let _ = fb.joints_fresh(clock.now(), Duration::from_millis(25));
+        batch.clear();
+        push_tick_commands(&mut batch, &cmd, &profile).unwrap();
+        batch.send_all(&mut host).unwrap();
+        while arm.try_recv().is_some() {}
+    }
+    let after = allocations();
+    assert!(fb.joint_state().is_some());
+    assert_eq!(after - before, 0, "a driver tick allocated {} times", after - before);
+}

@@ -17,6 +17,8 @@ pub enum ValueError {
     NotFinite,
     /// Outside the range the field can represent or the protocol allows (bounds in the field's SI unit).
     OutOfRange { value: f64, min: f64, max: f64 },
+    /// An enumeration byte the protocol does not define (`Unknown`): kept by decode, sent only verbatim.
+    Undefined { raw: u8 },
 }
 
 impl fmt::Display for ValueError {
@@ -26,6 +28,7 @@ impl fmt::Display for ValueError {
             ValueError::OutOfRange { value, min, max } => {
                 write!(f, "{value} is outside the allowed range [{min}, {max}]")
             }
+            ValueError::Undefined { raw } => write!(f, "0x{raw:02X} is not a value the protocol defines"),
         }
     }
 }
@@ -33,7 +36,8 @@ impl fmt::Display for ValueError {
 /// How strictly a value is checked when it is written.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub enum Check {
-    /// Refuse values the protocol forbids (a speed over 100 %, an effort over 5 N·m): what hvla sends.
+    /// Refuse values the protocol forbids (a speed over 100 %, an effort over 5 N·m, an undefined
+    /// enumeration byte): what hvla sends.
     #[default]
     Protocol,
     /// Refuse only values the field's bits cannot hold: re-encoding captured or decoded frames verbatim.
@@ -353,7 +357,7 @@ impl<W: WireInt, S: Scale> FieldKind for OrUnchanged<W, S> {
         }
     }
     fn sample(bits: u64, profile: &FirmwareProfile) -> Option<f64> {
-        if bits % 8 == 0 {
+        if bits.is_multiple_of(8) {
             return None;
         }
         let (lo, hi) = raw_bounds::<W, S>(Check::Protocol);
@@ -419,6 +423,8 @@ impl Scale for JointMaxSpeed {
     fn si_per_raw(profile: &FirmwareProfile) -> f64 {
         profile.joint_max_speed_rad_s_per_raw
     }
+    /// 0–3000 raw, the settable range in every source (piper_sdk: 0–3 rad/s at 0.001 rad/s; section 6.2).
+    const ALLOWED_RAW: Option<(i64, i64)> = Some((0, 3000));
 }
 
 /// Max joint acceleration of 0x47C, whose unit the sources disagree on (protocol section 2.8).
@@ -589,7 +595,10 @@ impl<E: ProtocolEnum> FieldKind for Enum<E> {
         E::from_raw(bytes[0])
     }
     #[inline]
-    fn write(value: E, out: &mut [u8], _: &FirmwareProfile, _: Check) -> Result<(), ValueError> {
+    fn write(value: E, out: &mut [u8], _: &FirmwareProfile, check: Check) -> Result<(), ValueError> {
+        if check == Check::Protocol && value.label().is_none() {
+            return Err(ValueError::Undefined { raw: value.raw() });
+        }
         out[0] = value.raw();
         Ok(())
     }
@@ -614,12 +623,8 @@ impl<E: ProtocolEnum> FieldKind for Enum<E> {
         a.raw() == b.raw()
     }
     fn sample(bits: u64, _: &FirmwareProfile) -> E {
-        // Mostly defined values, sometimes an arbitrary byte (which may be Unknown).
-        if bits % 4 == 0 {
-            E::from_raw((bits >> 8) as u8)
-        } else {
-            E::DEFINED[((bits >> 8) % E::DEFINED.len() as u64) as usize]
-        }
+        // Defined values only: strict encode refuses `Unknown`; the bytes round trip covers those.
+        E::DEFINED[((bits >> 8) % E::DEFINED.len() as u64) as usize]
     }
 }
 

@@ -696,7 +696,7 @@ payload! {
         /// 0.07 (small gripper) or 0.1 (large gripper); 0 = invalid.
         max_stroke_m: Quantity<U8, Millimetre>,
         /// 1–10 (firmware ≥ V1.5-8).
-        teach_friction: Int<U8, 0, 10>,
+        teach_friction: Int<U8, 1, 10>,
         reserved: Reserved<5>,
     }
 }

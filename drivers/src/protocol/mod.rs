@@ -12,7 +12,7 @@ pub mod mit;
 
 use core::fmt;
 
-pub use fields::{Check, FieldError, FieldSink, FieldSource, SourceValue, ValueError};
+pub use fields::{Check, FieldError, FieldSink, FieldSource, ProtocolEnum, SourceValue, StatusBits, ValueError};
 pub use firmware::{FirmwareProfile, FirmwareStringAssembler, FirmwareVersion, FirmwareVersionError};
 pub use messages::*;
 pub use mit::MitJointCommand;
@@ -478,7 +478,7 @@ fn parse_hex_into(text: &str, out: &mut [u8]) -> Result<(), String> {
 /// Parses up to 8 bytes of hex (an even number of digits).
 pub fn parse_hex_data(text: &str) -> Result<([u8; 8], usize), String> {
     let t = text.trim();
-    if t.len() % 2 != 0 {
+    if !t.len().is_multiple_of(2) {
         return Err(format!("odd number of hex digits in `{t}`"));
     }
     if t.len() > 16 {

@@ -1,0 +1,3 @@
+//! Shared test fixtures for the drivers integration tests.
+
+pub mod scripted_arm;
