@@ -416,14 +416,14 @@ impl ArmModel {
                     expected: "revolute",
                 });
             }
-            if let Some(expected) = previous_child {
-                if joint.parent.link != expected {
-                    return Err(KinematicsError::BrokenChain {
-                        joint: joint.name.clone(),
-                        parent: joint.parent.link.clone(),
-                        expected_parent: expected.to_owned(),
-                    });
-                }
+            if let Some(expected) = previous_child
+                && joint.parent.link != expected
+            {
+                return Err(KinematicsError::BrokenChain {
+                    joint: joint.name.clone(),
+                    parent: joint.parent.link.clone(),
+                    expected_parent: expected.to_owned(),
+                });
             }
             previous_child = Some(&joint.child.link);
             axis[i] = unit_axis(joint)?;
