@@ -267,7 +267,22 @@ pub fn from_json(object: &Map<String, Value>, profile: &FirmwareProfile) -> Resu
         return Ok(Message::Unknown(frame));
     }
     let mut source = JsonSource { object, used: RefCell::new(BTreeSet::new()), reserved, reserved_taken: 0 };
-    let message = Message::build(id as u16, &mut source, profile).map_err(|e| e.to_string())?;
+    let message = match Message::build(id as u16, &mut source, profile) {
+        Ok(m) => m,
+        Err(e) => {
+            // A missing field is often a misspelt one: name the keys nothing asked for.
+            let used = source.used.borrow();
+            let strays: Vec<&str> = object
+                .keys()
+                .map(String::as_str)
+                .filter(|k| !used.contains(*k) && !FRAME_KEYS.contains(k) && !INFORMATIVE_KEYS.contains(k))
+                .collect();
+            return Err(match (&e, strays.is_empty()) {
+                (FieldError::Missing { .. }, false) => format!("{e}; unknown key(s): {}", strays.join(", ")),
+                _ => e.to_string(),
+            });
+        }
+    };
     if let Some(n) = name {
         if n != message.name() {
             return Err(format!("`message` \"{n}\" does not match id 0x{id:03X} ({})", message.name()));

@@ -178,3 +178,12 @@ fn encode_takes_physical_values_and_names_what_is_wrong() {
     let e = error(r#"{"message":"no_such_message"}"#);
     assert!(e.contains("no_such_message"), "{e}");
 }
+
+#[test]
+fn a_misspelt_key_is_named_with_the_missing_one() {
+    let run = hvla(&["can", "encode"], "{\"message\":\"joint_target_12\",\"j1_rad\":0.5,\"j2_rd\":-0.25}\n");
+    assert_eq!(run.code, 1);
+    let line = object(&run.lines[0]);
+    let error = line["error"].as_str().expect("an error");
+    assert!(error.contains("missing field `j2_rad`") && error.contains("unknown key(s): j2_rd"), "{error}");
+}
