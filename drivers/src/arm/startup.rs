@@ -432,6 +432,22 @@ impl EnableSequence {
         push_message(batch, gripper_command(hold.gripper_stroke_m, self.config.gripper_effort_n_m, code), profile)
     }
 
+    /// A tick of holding at low speed: the targets, MOVE J at startup speed, the gripper enabled.
+    fn push_holding_tick(
+        &self,
+        hold: &Holding,
+        batch: &mut TxBatch,
+        profile: &FirmwareProfile,
+    ) -> Result<(), CommandError> {
+        push_joint_targets(batch, &hold.hold_q_rad, profile)?;
+        push_message(batch, mode_move_j(self.config.startup_speed_pct), profile)?;
+        push_message(
+            batch,
+            gripper_command(hold.gripper_stroke_m, self.config.gripper_effort_n_m, GripperCode::Enable),
+            profile,
+        )
+    }
+
     /// One tick.
     pub fn step(
         &mut self,
@@ -508,13 +524,7 @@ impl EnableSequence {
             }
             EnablePhase::Ramp { ramp_start } => {
                 let hold = self.hold.ok_or(EnableError::FeedbackStale)?;
-                push_joint_targets(batch, &hold.hold_q_rad, profile)?;
-                push_message(batch, mode_move_j(c.startup_speed_pct), profile)?;
-                push_message(
-                    batch,
-                    gripper_command(hold.gripper_stroke_m, c.gripper_effort_n_m, GripperCode::Enable),
-                    profile,
-                )?;
+                self.push_holding_tick(&hold, batch, profile)?;
                 if now.saturating_since(ramp_start) >= c.startup_ramp {
                     self.phase = EnablePhase::Settle { since: now };
                 }
@@ -522,13 +532,7 @@ impl EnableSequence {
             }
             EnablePhase::Settle { since } => {
                 let hold = self.hold.ok_or(EnableError::FeedbackStale)?;
-                push_joint_targets(batch, &hold.hold_q_rad, profile)?;
-                push_message(batch, mode_move_j(c.startup_speed_pct), profile)?;
-                push_message(
-                    batch,
-                    gripper_command(hold.gripper_stroke_m, c.gripper_effort_n_m, GripperCode::Enable),
-                    profile,
-                )?;
+                self.push_holding_tick(&hold, batch, profile)?;
                 let error = fb
                     .joints_fresh(now, c.fresh_feedback)
                     .map(|j| (0..6).map(|i| (j.q_rad[i] - hold.hold_q_rad[i]).abs()).fold(0.0, f64::max));

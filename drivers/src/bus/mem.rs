@@ -8,7 +8,7 @@
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use super::{Bus, BusCounters, BusCountersSnapshot, BusState, SendError, SharedBusState, TimedFrame};
 use crate::protocol::Frame;
@@ -191,17 +191,7 @@ impl Bus for MemEndpoint {
     }
 
     fn recv_timeout(&mut self, timeout: Duration) -> Option<TimedFrame> {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some(f) = self.try_recv() {
-                return Some(f);
-            }
-            let now = Instant::now();
-            if now >= deadline {
-                return None;
-            }
-            std::thread::sleep((deadline - now).min(Duration::from_micros(200)));
-        }
+        super::poll_until(timeout, || self.try_recv())
     }
 
     fn state(&self) -> BusState {

@@ -168,6 +168,22 @@ pub trait Bus: Send {
     fn counters(&self) -> BusCountersSnapshot;
 }
 
+/// Polls `try_recv` until it yields or `timeout` (wall clock) passes, sleeping briefly in between.
+/// For tools and start-up only: the control thread never waits.
+pub(crate) fn poll_until(timeout: Duration, mut try_recv: impl FnMut() -> Option<TimedFrame>) -> Option<TimedFrame> {
+    let deadline = std::time::Instant::now() + timeout;
+    loop {
+        if let Some(f) = try_recv() {
+            return Some(f);
+        }
+        let now = std::time::Instant::now();
+        if now >= deadline {
+            return None;
+        }
+        std::thread::sleep((deadline - now).min(Duration::from_micros(200)));
+    }
+}
+
 /// Where a bus is, as written in the config (SPEC section 1).
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub enum BusUrl {

@@ -7,7 +7,7 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, OnceLock};
 use std::thread::Thread;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use super::{Bus, BusCounters, BusCountersSnapshot, BusState, SendError, SharedBusState, TimedFrame};
 use crate::protocol::Frame;
@@ -110,17 +110,7 @@ impl Bus for RingBus {
     }
 
     fn recv_timeout(&mut self, timeout: Duration) -> Option<TimedFrame> {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Ok(f) = self.rx.pop() {
-                return Some(f);
-            }
-            let now = Instant::now();
-            if now >= deadline {
-                return None;
-            }
-            std::thread::sleep((deadline - now).min(Duration::from_micros(200)));
-        }
+        super::poll_until(timeout, || self.try_recv())
     }
 
     fn state(&self) -> BusState {
