@@ -2,6 +2,7 @@
 
 pub mod arm;
 pub mod bus;
+pub mod camera;
 pub mod leader;
 pub mod protocol;
 pub mod time;

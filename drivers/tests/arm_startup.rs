@@ -356,3 +356,24 @@ fn feedback_freshness_and_bad_frames_are_counted() {
     // A wrong-length frame left the last good joint state alone.
     assert!(rig.fb.joint_state().is_some());
 }
+
+struct RefusingGate;
+
+impl EnableGate for RefusingGate {
+    fn check(&self, _: &FollowerFeedback) -> Result<(), EnableError> {
+        Err(EnableError::Refused { reason: "driver_fault", message: "J3 driver reports over-current".into() })
+    }
+}
+
+#[test]
+fn a_supervisor_refusal_passes_through_with_its_reason() {
+    let mut rig = Rig::new([0.0; 6]);
+    rig.tick(&TxBatch::new());
+    let mut seq = EnableSequence::new(EnableConfig::default(), asset_limits());
+    let mut batch = TxBatch::new();
+    let Step::Failed(err) = seq.step(rig.clock.now(), &rig.fb, &RefusingGate, &rig.profile, &mut batch) else {
+        panic!("the gate refused")
+    };
+    assert_eq!((err.reason(), err.to_string().as_str()), ("driver_fault", "J3 driver reports over-current"));
+    assert!(batch.is_empty(), "nothing is sent when the gate refuses");
+}

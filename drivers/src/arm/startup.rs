@@ -300,6 +300,9 @@ pub enum EnableError {
     GripperNotConfigured,
     /// Drivers did not report enabled, or the arm did not settle, in time (reason `enable_timeout`).
     Timeout { not_enabled_joints: u8, settle_error_rad: Option<f64> },
+    /// A start-up check of the supervisor refused (`feedback_disagree`, `driver_fault`, ...): its SPEC
+    /// section 9 reason and the message for the operator, passed through as they are.
+    Refused { reason: &'static str, message: String },
     /// A command could not be built (a bug).
     Command(CommandError),
 }
@@ -314,6 +317,7 @@ impl EnableError {
             EnableError::ZeroVariantMismatch { .. } => "zero_variant_mismatch",
             EnableError::GripperNotConfigured => "gripper_fault",
             EnableError::Timeout { .. } => "enable_timeout",
+            EnableError::Refused { reason, .. } => reason,
             EnableError::Command(_) => "sanity_reject",
         }
     }
@@ -351,6 +355,7 @@ impl fmt::Display for EnableError {
                     )
                 }
             }
+            EnableError::Refused { message, .. } => f.write_str(message),
             EnableError::Command(e) => e.fmt(f),
         }
     }
