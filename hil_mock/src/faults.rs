@@ -234,10 +234,10 @@ impl FaultSpec {
         if !self.t_s.is_finite() || self.t_s < 0.0 {
             return err("t_s", format!("must be a time ≥ 0 s, got {}", self.t_s));
         }
-        if let Some(d) = self.duration_s {
-            if !d.is_finite() || d <= 0.0 {
-                return err("duration_s", format!("must be > 0 s, got {d}"));
-            }
+        if let Some(d) = self.duration_s
+            && (!d.is_finite() || d <= 0.0)
+        {
+            return err("duration_s", format!("must be > 0 s, got {d}"));
         }
         if self.kind.is_daemon_side() {
             if self.arm.is_some() && self.kind != FaultKind::TickOverrunS && self.kind != FaultKind::SolverFail {
@@ -246,13 +246,14 @@ impl FaultSpec {
         } else if self.arm.is_none() {
             return err("arm", format!("is required for {kind} (left, right, left_leader or right_leader)"));
         }
-        if let Some(arm) = self.arm {
-            if self.kind.is_leader_only() && !arm.is_leader() {
-                return err(
-                    "arm",
-                    format!("{kind} applies to a leader (left_leader or right_leader), not {}", arm.as_str()),
-                );
-            }
+        if let Some(arm) = self.arm
+            && self.kind.is_leader_only()
+            && !arm.is_leader()
+        {
+            return err(
+                "arm",
+                format!("{kind} applies to a leader (left_leader or right_leader), not {}", arm.as_str()),
+            );
         }
         match (self.kind.needs_joint(), self.joint) {
             (true, None) => return err("joint", format!("is required for {kind} (1–6)")),
@@ -442,10 +443,11 @@ impl FrameHook for MockSideHook {
                 *frame = f;
             }
         }
-        if unit(&mut self.rng) < load(&c.wrong_length_rate) && frame.len() > 0 {
-            if let Ok(f) = Frame::new(frame.id() as u32, &frame.data()[..frame.len() - 1]) {
-                *frame = f;
-            }
+        if unit(&mut self.rng) < load(&c.wrong_length_rate)
+            && !frame.is_empty()
+            && let Ok(f) = Frame::new(frame.id() as u32, &frame.data()[..frame.len() - 1])
+        {
+            *frame = f;
         }
         delayed(now, load(&c.delay_rx_s), load(&c.jitter_rx_s), &mut self.rng)
     }
@@ -517,11 +519,7 @@ impl FaultSchedule {
                     }
                     f.motor_pos_follows_drift |= s.motor_pos_follows.unwrap_or(false);
                 }
-                FaultKind::StaleFirmwareTarget => {
-                    if prev_t_s < s.t_s {
-                        f.stale_target_offset_rad = Some(value);
-                    }
-                }
+                FaultKind::StaleFirmwareTarget if prev_t_s < s.t_s => f.stale_target_offset_rad = Some(value),
                 FaultKind::LeaderEmitHz => f.leader_emit_hz = Some(value),
                 FaultKind::LeaderJumpRad => match s.joint {
                     Some(j) => f.leader_jump_rad[j as usize - 1] += value,

@@ -42,7 +42,8 @@ pub struct FollowerConfig {
     pub holding_current_a: f64,
 }
 
-/// piper_sdk's joint limits (protocol section 6.1), firmware coordinates.
+/// piper_sdk's joint limits (protocol section 6.1), firmware coordinates. J2's 3.14 is the SDK's number, not π.
+#[allow(clippy::approx_constant)]
 pub const PIPER_LIMITS_RAD: [(f64, f64); 6] =
     [(-2.6179, 2.6179), (0.0, 3.14), (-2.967, 0.0), (-1.745, 1.745), (-1.22, 1.22), (-2.09439, 2.09439)];
 
