@@ -521,15 +521,16 @@ fn shared_bus_firmware_teleop_is_seen_passively() {
 fn contact_between_the_followers_and_with_the_table_is_reported_like_the_firmware_and_counted() {
     use hvla_hil_mock::contact::{CapsuleContact, ContactConfig};
     use hvla_hil_mock::firmware::FollowerConfig;
+    use std::f64::consts::FRAC_PI_2;
     let contact = CapsuleContact::new(&ContactConfig::default()).expect("the bundled URDF loads");
     // The right arm stands stretched toward the left one (bases 0.6 m apart on y).
-    let right = FollowerConfig { initial_q_rad: [1.5708, 1.0, -1.0, 0.0, 0.0, 0.0], ..Default::default() };
+    let right = FollowerConfig { initial_q_rad: [FRAC_PI_2, 1.0, -1.0, 0.0, 0.0, 0.0], ..Default::default() };
     let config = WorldConfig { contact: Some(Box::new(contact)), right, ..Default::default() };
     let mut rig = Rig::new(config, vec![]);
     rig.enable();
     assert_eq!(rig.world.contact_events(), [0, 0], "no contact at rest");
     // The left arm reaches toward the right one until they touch.
-    rig.stream([-1.5708, 1.0, -1.0, 0.0, 0.0, 0.0], 3.0);
+    rig.stream([-FRAC_PI_2, 1.0, -1.0, 0.0, 0.0, 0.0], 3.0);
     assert_eq!(rig.world.contact_events(), [1, 1], "one contact began, seen by both arms");
     assert_eq!(rig.fb.arm_status.unwrap().value.arm_status, ArmStatusCode::Collision);
     assert!(rig.fb.low_speed[0].unwrap().value.status.collision_protection_triggered());
