@@ -283,15 +283,15 @@ pub fn from_json(object: &Map<String, Value>, profile: &FirmwareProfile) -> Resu
             });
         }
     };
-    if let Some(n) = name {
-        if n != message.name() {
-            return Err(format!("`message` \"{n}\" does not match id 0x{id:03X} ({})", message.name()));
-        }
+    if let Some(n) = name
+        && n != message.name()
+    {
+        return Err(format!("`message` \"{n}\" does not match id 0x{id:03X} ({})", message.name()));
     }
-    if let Some(j) = joint {
-        if message.joint() != Some(j) {
-            return Err(format!("`joint` {} does not match id 0x{id:03X}", j.get()));
-        }
+    if let Some(j) = joint
+        && message.joint() != Some(j)
+    {
+        return Err(format!("`joint` {} does not match id 0x{id:03X}", j.get()));
     }
     if !source.reserved.is_empty() && source.reserved_taken != source.reserved.len() {
         return Err(format!(
