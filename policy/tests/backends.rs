@@ -46,10 +46,10 @@ fn demo_runs_its_script_closed_loop() {
             if phases_seen[arm].last() != Some(&phases[arm]) {
                 phases_seen[arm].push(phases[arm]);
             }
-            if let Some(prev) = last_key {
-                if arm_part(&prev, Arm::BOTH[arm]) != arm_part(&key, Arm::BOTH[arm]) {
-                    key_changes[arm].push(query);
-                }
+            if let Some(prev) = last_key
+                && arm_part(&prev, Arm::BOTH[arm]) != arm_part(&key, Arm::BOTH[arm])
+            {
+                key_changes[arm].push(query);
             }
             if phases[arm] == DemoPhase::Reach {
                 // While reaching, the key-action is the grasp: the object pose with the gripper closed.
