@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 use hvla_drivers::protocol::{FirmwareProfile, FirmwareVersion};
 
-use crate::{can_dump, can_tool};
+use crate::{can_dump, can_tool, mock_cmd};
 
 /// hvla: the on-robot runtime for the H-VLA policy on AgileX PiPER arms.
 #[derive(Debug, Parser)]
@@ -20,6 +20,13 @@ pub enum Command {
     /// Tools for people debugging a PiPER CAN bus.
     #[command(subcommand)]
     Can(CanCommand),
+    /// Simulated PiPER arms (two followers, two leaders) served over socketcand on the wall clock.
+    ///
+    /// Prints `listening on ADDR` on stdout, then serves the channels can_left, can_right,
+    /// can_left_ld and can_right_ld until Ctrl-C or SIGTERM. Reach it with
+    /// `socketcand://127.0.0.1:29536/can_left` (hvla), or python-can / the official SDK with
+    /// bustype "socketcand" and CAN_CONFIG='{"host": "127.0.0.1", "port": 29536}'.
+    Mock(mock_cmd::MockArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -86,5 +93,6 @@ pub fn run(cli: Cli) -> ExitCode {
             can_tool::run_lines(&args.objects, |line| can_tool::encode_line(line, &profile))
         }
         Command::Can(CanCommand::Dump(args)) => can_dump::run(&args),
+        Command::Mock(args) => mock_cmd::run(&args),
     }
 }

@@ -3,3 +3,4 @@
 pub mod can_dump;
 pub mod can_tool;
 pub mod cli;
+pub mod mock_cmd;

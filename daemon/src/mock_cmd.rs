@@ -1,0 +1,307 @@
+//! `hvla mock [--listen ADDR] [CONFIG]`: the simulated arms (hil_mock) on the wall clock, served over socketcand.
+//!
+//! The world (two followers, two leaders, one bus each) steps on its own thread at `--step-hz`
+//! (1 kHz) on CLOCK_MONOTONIC; `hil_mock::socketcand_server` serves its buses under the SocketCAN
+//! interface names `can_left`, `can_right`, `can_left_ld`, `can_right_ld` (SPEC section 1), so the
+//! official SDK, python-can, `hvla can dump` and hvla's configs (`socketcand://127.0.0.1:29536/can_left`)
+//! reach it unchanged. stdout gets exactly one line, `listening on ADDR` (the bound address: with
+//! port 0 the port the system chose), flushed at once so a script can read it; everything else goes
+//! to stderr. Ctrl-C or SIGTERM (or `--duration-s`) ends it with exit 0.
+//!
+//! Loopback only unless `--allow-remote`: socketcand has no authentication, and the mock answers
+//! exactly like real arms, so a mock reachable from the lab network could be driven by anyone
+//! there, or mistaken for the robot by a daemon on another machine.
+//!
+//! CONFIG (optional) is a small TOML file, unknown keys are errors:
+//!
+//! ```toml
+//! seed = 7                      # fault-injection random stream (default 0)
+//! firmware = "S-V1.8-6"         # the version both followers report (0x4AF); default S-V1.8-6
+//! [left]
+//! initial_q_rad = [0.0, 0.5, -0.5, 0.0, 0.0, 0.0]   # firmware coordinates, within the firmware limits
+//! [right]
+//! initial_q_rad = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+//! ```
+
+use std::io::Write;
+use std::net::{SocketAddr, TcpListener};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use clap::Args;
+use hvla_drivers::protocol::FirmwareVersion;
+use hvla_drivers::time::{Clock, MonotonicClock};
+use hvla_hil_mock::faults::FaultSchedule;
+use hvla_hil_mock::firmware::{FollowerConfig, PIPER_LIMITS_RAD};
+use hvla_hil_mock::socketcand_server::{CHANNELS, MockServer, ServerOptions};
+use hvla_hil_mock::world::{World, WorldConfig};
+use serde::Deserialize;
+
+#[derive(Debug, Args)]
+pub struct MockArgs {
+    /// Address to serve socketcand on; port 0 picks a free port (printed on stdout).
+    #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:29536")]
+    pub listen: SocketAddr,
+    /// Allow a --listen address other than loopback (socketcand has no authentication: anyone who
+    /// reaches the port can drive the simulated arms, and the mock answers like real ones).
+    #[arg(long)]
+    pub allow_remote: bool,
+    /// World steps per second on the wall clock (feedback rates do not depend on it above 200).
+    #[arg(long, value_name = "HZ", default_value_t = 1000.0, value_parser = step_hz)]
+    pub step_hz: f64,
+    /// Stop after this many seconds (default: until Ctrl-C or SIGTERM).
+    #[arg(long, value_name = "S", value_parser = positive_seconds)]
+    pub duration_s: Option<f64>,
+    /// Optional TOML file, unknown keys are errors: `seed = 7`, `firmware = "S-V1.8-6"`, and
+    /// `initial_q_rad = [6 angles, rad]` under `[left]` and `[right]`. Without it: hil_mock's defaults.
+    #[arg(value_name = "CONFIG")]
+    pub config: Option<PathBuf>,
+}
+
+fn positive_seconds(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(s) if s.is_finite() && s > 0.0 => Ok(s),
+        _ => Err(format!("`{text}` is not a positive number of seconds")),
+    }
+}
+
+fn step_hz(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(hz) if hz.is_finite() && (200.0..=10_000.0).contains(&hz) => Ok(hz),
+        _ => Err(format!(
+            "`{text}` is not a step rate of 200–10000 Hz (the feedback runs at 200 Hz; stepping slower would bunch it up)"
+        )),
+    }
+}
+
+/// The `hvla mock` config file.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MockConfig {
+    #[serde(default)]
+    pub seed: u64,
+    /// The firmware version string both followers report, e.g. `S-V1.8-6`.
+    pub firmware: Option<String>,
+    #[serde(default)]
+    pub left: ArmConfig,
+    #[serde(default)]
+    pub right: ArmConfig,
+}
+
+/// One follower's settings in the `hvla mock` config.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmConfig {
+    /// Initial joint angles, firmware coordinates, rad (default: the rest pose, all zero).
+    pub initial_q_rad: Option<[f64; 6]>,
+}
+
+impl MockConfig {
+    /// Reads and checks the file at `path`.
+    pub fn load(path: &Path) -> Result<MockConfig, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+        MockConfig::parse(&text).map_err(|e| format!("{}: {e}", path.display()))
+    }
+
+    /// Parses and checks a config text.
+    pub fn parse(text: &str) -> Result<MockConfig, String> {
+        let config: MockConfig = toml::from_str(text).map_err(|e| e.to_string())?;
+        config.firmware_version()?;
+        for (name, arm) in [("left", &config.left), ("right", &config.right)] {
+            let Some(q) = arm.initial_q_rad else { continue };
+            for (i, (&v, &(lo, hi))) in q.iter().zip(PIPER_LIMITS_RAD.iter()).enumerate() {
+                // A start outside the limits would report status 0x04 at once and refuse every target.
+                if !(v.is_finite() && v >= lo && v <= hi) {
+                    return Err(format!(
+                        "{name}.initial_q_rad[{i}] = {v} is outside joint {}'s firmware limits [{lo}, {hi}] rad",
+                        i + 1
+                    ));
+                }
+            }
+        }
+        Ok(config)
+    }
+
+    fn firmware_version(&self) -> Result<FirmwareVersion, String> {
+        match &self.firmware {
+            None => Ok(FollowerConfig::default().firmware),
+            Some(text) => text.parse::<FirmwareVersion>().map_err(|e| format!("firmware: {e}")),
+        }
+    }
+
+    /// The world these settings describe (everything not in the file at hil_mock's defaults).
+    pub fn world_config(&self) -> Result<WorldConfig, String> {
+        let firmware = self.firmware_version()?;
+        let follower = |arm: &ArmConfig| {
+            let mut c = FollowerConfig { firmware, ..FollowerConfig::default() };
+            if let Some(q) = arm.initial_q_rad {
+                c.initial_q_rad = q;
+            }
+            c
+        };
+        Ok(WorldConfig {
+            seed: self.seed,
+            left: follower(&self.left),
+            right: follower(&self.right),
+            ..Default::default()
+        })
+    }
+}
+
+/// Why `--listen` is refused, if it is.
+pub fn check_listen(addr: &SocketAddr, allow_remote: bool) -> Result<(), String> {
+    if addr.ip().is_loopback() || allow_remote {
+        return Ok(());
+    }
+    Err(format!(
+        "refusing to listen on {addr}: it is not a loopback address. socketcand has no authentication, so anyone \
+         who can reach {addr} could drive the simulated arms, and the mock answers exactly like real arms, so a \
+         daemon on another machine pointed at this host would believe it talks to the robot. Use 127.0.0.1, or \
+         pass --allow-remote if that is what you want"
+    ))
+}
+
+/// Runs `hvla mock`.
+pub fn run(args: &MockArgs) -> ExitCode {
+    let fail = |message: String| {
+        eprintln!("hvla mock: {message}");
+        ExitCode::from(1)
+    };
+    if let Err(e) = check_listen(&args.listen, args.allow_remote) {
+        return fail(e);
+    }
+    let config = match &args.config {
+        Some(path) => match MockConfig::load(path) {
+            Ok(c) => c,
+            Err(e) => return fail(e),
+        },
+        None => MockConfig::default(),
+    };
+    let world_config = match config.world_config() {
+        Ok(c) => c,
+        Err(e) => return fail(e),
+    };
+
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        // As in `hvla can dump`: the `ctrlc` crate with its `termination` feature, so SIGTERM ends the
+        // mock as cleanly as Ctrl-C. The handler only sets a flag.
+        if let Err(e) = ctrlc::set_handler(move || stop.store(true, Ordering::Release)) {
+            eprintln!("hvla mock: Ctrl-C will not end the mock cleanly ({e})");
+        }
+    }
+    let listener = match TcpListener::bind(args.listen) {
+        Ok(l) => l,
+        Err(e) => {
+            return fail(format!(
+                "cannot listen on {}: {e}; is another `hvla mock` or socketcand using the port? \
+                 pick another with --listen 127.0.0.1:PORT (port 0 picks a free one)",
+                args.listen
+            ));
+        }
+    };
+    let clock: Arc<dyn Clock> = Arc::new(MonotonicClock);
+    let world = World::new(world_config, clock.clone(), FaultSchedule::default());
+    let step = Duration::from_secs_f64(1.0 / args.step_hz);
+    let server = match MockServer::start(world, clock, listener, step, ServerOptions::default()) {
+        Ok(s) => s,
+        Err(e) => return fail(e.to_string()),
+    };
+    let addr = server.local_addr();
+    let mut stdout = std::io::stdout().lock();
+    // A script waits for this line: it must be the first on stdout and reach the pipe now.
+    if writeln!(stdout, "listening on {addr}").and_then(|()| stdout.flush()).is_err() {
+        return fail("cannot write to stdout".into());
+    }
+    drop(stdout);
+    let served: Vec<String> = server
+        .server()
+        .map(|s| s.channels())
+        .unwrap_or_default()
+        .into_iter()
+        .map(|ch| {
+            let bus = CHANNELS.iter().find(|(c, _)| *c == ch).map_or("?", |(_, b)| *b);
+            format!("{ch} ({bus})")
+        })
+        .collect();
+    eprintln!("hvla mock: serving {}", served.join(", "));
+    eprintln!(
+        "hvla mock: hvla configs use socketcand://{addr}/can_left; python-can and the SDK use bustype \"socketcand\" \
+         with CAN_CONFIG='{{\"host\": \"{}\", \"port\": {}}}'",
+        addr.ip(),
+        addr.port()
+    );
+
+    let started = Instant::now();
+    let deadline = args.duration_s.map(|s| started + Duration::from_secs_f64(s));
+    let mut world_died = false;
+    while !stop.load(Ordering::Acquire) && deadline.is_none_or(|d| Instant::now() < d) {
+        if !server.world_running() {
+            // A panicked step: the buses would go quiet while clients stay connected. Say so and end.
+            world_died = true;
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let stats = server.server().map(|s| s.stats()).unwrap_or_default();
+    server.shutdown();
+    if world_died {
+        return fail(format!(
+            "the simulated world stopped stepping (its thread panicked; see above) after {:.1} s; {stats}",
+            started.elapsed().as_secs_f64()
+        ));
+    }
+    eprintln!("hvla mock: stopped after {:.1} s; {stats}", started.elapsed().as_secs_f64());
+    ExitCode::SUCCESS
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_config_sets_seed_firmware_and_initial_poses() {
+        let c = MockConfig::parse(
+            "seed = 7\nfirmware = \"S-V1.6-2\"\n[left]\ninitial_q_rad = [0.1, 0.5, -0.5, 0.0, 0.0, 0.0]\n",
+        )
+        .unwrap();
+        let w = c.world_config().unwrap();
+        assert_eq!(w.seed, 7);
+        assert_eq!(w.left.firmware, "S-V1.6-2".parse::<FirmwareVersion>().unwrap());
+        assert_eq!(w.right.firmware, "S-V1.6-2".parse::<FirmwareVersion>().unwrap());
+        assert_eq!(w.left.initial_q_rad, [0.1, 0.5, -0.5, 0.0, 0.0, 0.0]);
+        assert_eq!(w.right.initial_q_rad, [0.0; 6]);
+        // No file: hil_mock's defaults.
+        let w = MockConfig::default().world_config().unwrap();
+        assert_eq!((w.seed, w.left.firmware), (0, FirmwareVersion::S_V1_8_6));
+    }
+
+    #[test]
+    fn bad_configs_name_the_key() {
+        for (text, needle) in [
+            ("sed = 1", "unknown field `sed`"),
+            ("[left]\ninitial_q = [0,0,0,0,0,0]", "unknown field `initial_q`"),
+            ("firmware = \"1.8\"", "firmware: `1.8` is not a PiPER firmware version"),
+            ("[right]\ninitial_q_rad = [0.0, -0.5, 0.0, 0.0, 0.0, 0.0]", "right.initial_q_rad[1] = -0.5"),
+            ("[left]\ninitial_q_rad = [0.0, 0.0]", "expected an array of length 6"),
+        ] {
+            let e = MockConfig::parse(text).unwrap_err();
+            assert!(e.contains(needle), "{text:?}: {e}");
+        }
+    }
+
+    #[test]
+    fn only_loopback_unless_allowed() {
+        let local: SocketAddr = "127.0.0.1:29536".parse().unwrap();
+        let v6: SocketAddr = "[::1]:0".parse().unwrap();
+        let any: SocketAddr = "0.0.0.0:29536".parse().unwrap();
+        assert!(check_listen(&local, false).is_ok() && check_listen(&v6, false).is_ok());
+        let e = check_listen(&any, false).unwrap_err();
+        assert!(e.contains("not a loopback address") && e.contains("--allow-remote"), "{e}");
+        assert!(check_listen(&any, true).is_ok());
+    }
+}
