@@ -138,6 +138,28 @@ fn seed_for(seed: u64, bus: usize, side: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// The endpoints of one simulated bus: the mock side (with fault hooks), hvla's side, the logger.
+struct SimBusWiring {
+    /// The arm's endpoint first, then `extra_mocks` more (a leader sharing the bus).
+    mocks: Vec<MemEndpoint>,
+    host: MemEndpoint,
+    bus: SimBus,
+}
+
+impl SimBusWiring {
+    fn new(arm: ArmName, bus_index: usize, extra_mocks: usize, clock: &Arc<dyn Clock>, cap: usize, seed: u64) -> Self {
+        let cell = Arc::new(BusFaultCell::default());
+        let mut eps = MemBus::endpoints(arm.as_str(), clock.clone(), 3 + extra_mocks, cap);
+        let logger = eps.pop().expect("the logger endpoint");
+        let mut host = eps.pop().expect("hvla's endpoint");
+        // Frames the arm sends get the rx-direction faults; frames hvla sends the tx-direction ones.
+        eps[0].set_hook(Some(Box::new(MockSideHook::new(cell.clone(), seed_for(seed, bus_index, 1)))));
+        host.set_hook(Some(Box::new(HostSideHook::new(cell.clone(), seed_for(seed, bus_index, 2)))));
+        let bus = SimBus { name: arm.as_str(), logger, faults: cell, arm, state: BusState::ErrorActive };
+        SimBusWiring { mocks: eps, host, bus }
+    }
+}
+
 impl World {
     /// Builds the world at the clock's current time; hvla's endpoints wait in [`World::network`].
     pub fn new(config: WorldConfig, clock: Arc<dyn Clock>, schedule: FaultSchedule) -> World {
@@ -151,96 +173,35 @@ impl World {
         for (side, (follower_cfg, leader_cfg)) in [config.left, config.right].into_iter().zip(leader_cfgs).enumerate() {
             let (f_name, l_name) =
                 if side == 0 { (ArmName::Left, ArmName::LeftLeader) } else { (ArmName::Right, ArmName::RightLeader) };
-            match config.topology {
-                Topology::BusPerArm => {
-                    // Follower bus: mock follower, hvla, logger.
-                    let bus_index = buses.len();
-                    let cell = Arc::new(BusFaultCell::default());
-                    let mut eps = MemBus::endpoints(f_name.as_str(), clock.clone(), 3, cap);
-                    let logger = eps.pop().expect("3 endpoints");
-                    let mut host = eps.pop().expect("3 endpoints");
-                    let mut mock = eps.pop().expect("3 endpoints");
-                    mock.set_hook(Some(Box::new(MockSideHook::new(cell.clone(), seed_for(config.seed, bus_index, 1)))));
-                    host.set_hook(Some(Box::new(HostSideHook::new(cell.clone(), seed_for(config.seed, bus_index, 2)))));
-                    network.offer(f_name.as_str(), host);
-                    followers.push(SimFollower {
-                        name: f_name,
-                        firmware: FollowerFirmware::new(follower_cfg, start),
-                        bus: mock,
-                        faults: ArmFaults::default(),
-                    });
-                    buses.push(SimBus {
-                        name: f_name.as_str(),
-                        logger,
-                        faults: cell,
-                        arm: f_name,
-                        state: BusState::ErrorActive,
-                    });
-                    if let Some(lc) = leader_cfg {
-                        let bus_index = buses.len();
-                        let cell = Arc::new(BusFaultCell::default());
-                        let mut eps = MemBus::endpoints(l_name.as_str(), clock.clone(), 3, cap);
-                        let logger = eps.pop().expect("3 endpoints");
-                        let mut host = eps.pop().expect("3 endpoints");
-                        let mut mock = eps.pop().expect("3 endpoints");
-                        mock.set_hook(Some(Box::new(MockSideHook::new(
-                            cell.clone(),
-                            seed_for(config.seed, bus_index, 1),
-                        ))));
-                        host.set_hook(Some(Box::new(HostSideHook::new(
-                            cell.clone(),
-                            seed_for(config.seed, bus_index, 2),
-                        ))));
-                        network.offer(l_name.as_str(), host);
-                        leaders.push(SimLeader {
-                            name: l_name,
-                            firmware: LeaderFirmware::new(lc, start),
-                            bus: mock,
-                            faults: ArmFaults::default(),
-                        });
-                        buses.push(SimBus {
-                            name: l_name.as_str(),
-                            logger,
-                            faults: cell,
-                            arm: l_name,
-                            state: BusState::ErrorActive,
-                        });
+            // Follower bus: the mock follower (and, in firmware teleop, its leader), hvla, the logger.
+            let shared = config.topology == Topology::SharedLeaderFollowerBus;
+            let mut wiring =
+                SimBusWiring::new(f_name, buses.len(), if shared { 1 } else { 0 }, &clock, cap, config.seed);
+            network.offer(f_name.as_str(), wiring.host);
+            followers.push(SimFollower {
+                name: f_name,
+                firmware: FollowerFirmware::new(follower_cfg, start),
+                bus: wiring.mocks.remove(0),
+                faults: ArmFaults::default(),
+            });
+            let shared_leader_ep = wiring.mocks.pop();
+            buses.push(wiring.bus);
+            if let Some(lc) = leader_cfg {
+                let bus = match shared_leader_ep {
+                    Some(ep) => ep,
+                    None => {
+                        let mut w = SimBusWiring::new(l_name, buses.len(), 0, &clock, cap, config.seed);
+                        network.offer(l_name.as_str(), w.host);
+                        buses.push(w.bus);
+                        w.mocks.remove(0)
                     }
-                }
-                Topology::SharedLeaderFollowerBus => {
-                    // One bus: follower, leader, hvla (listening), logger.
-                    let bus_index = buses.len();
-                    let cell = Arc::new(BusFaultCell::default());
-                    let mut eps = MemBus::endpoints(f_name.as_str(), clock.clone(), 4, cap);
-                    let logger = eps.pop().expect("4 endpoints");
-                    let mut host = eps.pop().expect("4 endpoints");
-                    let leader_ep = eps.pop().expect("4 endpoints");
-                    let mut mock = eps.pop().expect("4 endpoints");
-                    mock.set_hook(Some(Box::new(MockSideHook::new(cell.clone(), seed_for(config.seed, bus_index, 1)))));
-                    host.set_hook(Some(Box::new(HostSideHook::new(cell.clone(), seed_for(config.seed, bus_index, 2)))));
-                    network.offer(f_name.as_str(), host);
-                    followers.push(SimFollower {
-                        name: f_name,
-                        firmware: FollowerFirmware::new(follower_cfg, start),
-                        bus: mock,
-                        faults: ArmFaults::default(),
-                    });
-                    if let Some(lc) = leader_cfg {
-                        leaders.push(SimLeader {
-                            name: l_name,
-                            firmware: LeaderFirmware::new(lc, start),
-                            bus: leader_ep,
-                            faults: ArmFaults::default(),
-                        });
-                    }
-                    buses.push(SimBus {
-                        name: f_name.as_str(),
-                        logger,
-                        faults: cell,
-                        arm: f_name,
-                        state: BusState::ErrorActive,
-                    });
-                }
+                };
+                leaders.push(SimLeader {
+                    name: l_name,
+                    firmware: LeaderFirmware::new(lc, start),
+                    bus,
+                    faults: ArmFaults::default(),
+                });
             }
         }
         World {
