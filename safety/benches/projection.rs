@@ -4,7 +4,7 @@
 //! the clarabel solve and the checks; the collision query is timed separately) and the iteration counts.
 //! Figures go in BENCHMARKS.md (safety section).
 //!
-//! `CARGO_TARGET_DIR=/work/target-proj cargo bench -p hvla-safety --bench projection` (`-- --ticks N` to change
+//! `cargo bench -p hvla-safety --bench projection` (`-- --ticks N` to change
 //! the sample count, `-- --refinement STEPS` to override `projection.solver.iterative_refinement_max_iter`).
 
 use std::hint::black_box;
