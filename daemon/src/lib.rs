@@ -3,4 +3,7 @@
 pub mod can_dump;
 pub mod can_tool;
 pub mod cli;
+pub mod config;
+pub mod executor;
 pub mod mock_cmd;
+pub mod trajectory;
