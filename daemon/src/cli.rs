@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 use hvla_drivers::protocol::{FirmwareProfile, FirmwareVersion};
 
-use crate::{can_dump, can_tool, mock_cmd};
+use crate::{can_dump, can_tool, check_cmd, mock_cmd};
 
 /// hvla: the on-robot runtime for the H-VLA policy on AgileX PiPER arms.
 #[derive(Debug, Parser)]
@@ -27,6 +27,12 @@ pub enum Command {
     /// `socketcand://127.0.0.1:29536/can_left` (hvla), or python-can / the official SDK with
     /// bustype "socketcand" and CAN_CONFIG='{"host": "127.0.0.1", "port": 29536}'.
     Mock(mock_cmd::MockArgs),
+    /// Validate a config and print what it resolves to (every default filled in, the derived values).
+    ///
+    /// Without CONFIG: the compiled-in default (in-process simulated arms, demo policy). Prints the
+    /// resolved config as TOML on stdout, exit 0; on a problem prints each as `key = value is not
+    /// allowed: expected …` on stderr, exit 1.
+    Check(check_cmd::CheckArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -94,5 +100,6 @@ pub fn run(cli: Cli) -> ExitCode {
         }
         Command::Can(CanCommand::Dump(args)) => can_dump::run(&args),
         Command::Mock(args) => mock_cmd::run(&args),
+        Command::Check(args) => check_cmd::run(&args),
     }
 }

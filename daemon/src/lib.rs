@@ -2,6 +2,7 @@
 
 pub mod can_dump;
 pub mod can_tool;
+pub mod check_cmd;
 pub mod cli;
 pub mod config;
 pub mod executor;

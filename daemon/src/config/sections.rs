@@ -1,0 +1,666 @@
+//! The config sections the daemon defines itself (`[control]`, `[buses]`, `[enable]`, `[gripper]`, `[policy]`,
+//! `[telemetry]`, `[kinematics]`): serde with unknown keys refused, SPEC defaults, and a `validate` that pushes
+//! every problem it finds (key, value, what is allowed) instead of stopping at the first.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use hvla_drivers::bus::BusUrl;
+use hvla_drivers::protocol::FirmwareVersion;
+use hvla_safety::kinematics::{DEFAULT_TCP_OFFSET_M, KinematicsConfig};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+use super::ConfigKeyError;
+
+/// Collects the problems of one validation pass.
+pub(crate) type Problems = Vec<ConfigKeyError>;
+
+/// Pushes an error unless `value` is finite and `ok(value)` holds.
+pub(crate) fn need(problems: &mut Problems, key: &str, value: f64, ok: bool, allowed: &str) {
+    if !(ok && value.is_finite()) {
+        problems.push(ConfigKeyError::new(key, value, allowed));
+    }
+}
+
+fn duration_s(s: f64) -> Duration {
+    // Validated: finite and ≥ 0; anything absurdly large saturates instead of panicking.
+    Duration::try_from_secs_f64(s).unwrap_or(Duration::MAX)
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// [control]
+// ---------------------------------------------------------------------------------------------------------------
+
+/// `[control]`: the 200 Hz control thread and its real-time setup (SPEC §5 "Real time").
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControlConfig {
+    /// Control ticks per second; dt = 1/tick_hz everywhere (projection rows, Ruckig, watchdogs).
+    pub tick_hz: u32,
+    /// SCHED_FIFO + CPU affinity + mlockall for the control thread; `--no-rt` overrides it at run time.
+    pub realtime: bool,
+    /// SCHED_FIFO priority of the control thread; the bus RX threads run one below it.
+    pub rt_priority: u8,
+    /// Pin the control thread to this core (none: no affinity beyond the scheduler's).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cpu: Option<usize>,
+    /// 0x151 speed while running [stream_speed_pct], % (start-up uses `enable.startup_speed_pct`).
+    pub stream_speed_pct: u8,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        ControlConfig { tick_hz: 200, realtime: true, rt_priority: 80, cpu: None, stream_speed_pct: 100 }
+    }
+}
+
+/// The highest control rate the buses carry: each tick sends 5 frames (0x151, 0x155–0x157, 0x159) beside the
+/// arm's ~3040 feedback frames/s on a 1 Mbit/s bus (~8000 frames/s), so 500 Hz already loads it to ~70 %.
+pub const MAX_TICK_HZ: u32 = 500;
+/// The lowest: the feedback watchdog (25 ms) must see several ticks.
+pub const MIN_TICK_HZ: u32 = 50;
+/// Linux's CPU_SETSIZE: the largest core index `sched_setaffinity` can name, plus one.
+const CPU_SETSIZE: usize = 1024;
+
+impl ControlConfig {
+    /// The tick period, s.
+    pub fn tick_period_s(&self) -> f64 {
+        1.0 / f64::from(self.tick_hz)
+    }
+
+    /// The tick period, ns (exact for the rates that divide 1e9; rounded otherwise).
+    pub fn tick_period_ns(&self) -> u64 {
+        (1e9 / f64::from(self.tick_hz.max(1))).round() as u64
+    }
+
+    /// The RX threads' SCHED_FIFO priority: one below the control thread.
+    pub fn rx_priority(&self) -> u8 {
+        self.rt_priority.saturating_sub(1)
+    }
+
+    pub(crate) fn validate(&self, problems: &mut Problems) {
+        if !(MIN_TICK_HZ..=MAX_TICK_HZ).contains(&self.tick_hz) {
+            problems.push(ConfigKeyError::new(
+                "control.tick_hz",
+                self.tick_hz,
+                format!(
+                    "{MIN_TICK_HZ} to {MAX_TICK_HZ} ticks per second (SPEC: 200; each tick puts 5 command frames \
+                     on a bus that already carries ~3040 feedback frames/s)"
+                ),
+            ));
+        }
+        if !(2..=99).contains(&self.rt_priority) {
+            problems.push(ConfigKeyError::new(
+                "control.rt_priority",
+                self.rt_priority,
+                "a SCHED_FIFO priority of 2 to 99 (default 80; the RX threads run one below it)",
+            ));
+        }
+        if let Some(cpu) = self.cpu
+            && cpu >= CPU_SETSIZE
+        {
+            problems.push(ConfigKeyError::new(
+                "control.cpu",
+                cpu,
+                format!("a core index below {CPU_SETSIZE}, or leave the key out for no pinning"),
+            ));
+        }
+        if !(1..=100).contains(&self.stream_speed_pct) {
+            problems.push(ConfigKeyError::new(
+                "control.stream_speed_pct",
+                self.stream_speed_pct,
+                "1 to 100 % (SPEC: 100)",
+            ));
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// [buses]
+// ---------------------------------------------------------------------------------------------------------------
+
+fn parse_bus_url<'de, D: Deserializer<'de>>(d: D) -> Result<BusUrl, D::Error> {
+    let text = String::deserialize(d)?;
+    text.parse::<BusUrl>().map_err(serde::de::Error::custom)
+}
+
+fn parse_optional_bus_url<'de, D: Deserializer<'de>>(d: D) -> Result<Option<BusUrl>, D::Error> {
+    parse_bus_url(d).map(Some)
+}
+
+fn write_bus_url<S: Serializer>(url: &BusUrl, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(url)
+}
+
+fn write_optional_bus_url<S: Serializer>(url: &Option<BusUrl>, s: S) -> Result<S::Ok, S::Error> {
+    match url {
+        Some(url) => s.collect_str(url),
+        None => s.serialize_none(),
+    }
+}
+
+fn parse_optional_firmware<'de, D: Deserializer<'de>>(d: D) -> Result<Option<FirmwareVersion>, D::Error> {
+    let text = String::deserialize(d)?;
+    text.parse::<FirmwareVersion>().map(Some).map_err(serde::de::Error::custom)
+}
+
+fn write_optional_firmware<S: Serializer>(v: &Option<FirmwareVersion>, s: S) -> Result<S::Ok, S::Error> {
+    match v {
+        Some(v) => s.collect_str(v),
+        None => s.serialize_none(),
+    }
+}
+
+/// `[buses]`: each logical bus's URL (SPEC §1). The defaults are the in-process hil_mock world.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BusesConfig {
+    /// The left follower's bus: `socketcan:can_left`, `socketcand://127.0.0.1:29536/can_left` or `mem:left`.
+    #[serde(deserialize_with = "parse_bus_url", serialize_with = "write_bus_url")]
+    pub left: BusUrl,
+    /// The right follower's bus.
+    #[serde(deserialize_with = "parse_bus_url", serialize_with = "write_bus_url")]
+    pub right: BusUrl,
+    /// The left leader's bus (teleop only).
+    #[serde(
+        deserialize_with = "parse_optional_bus_url",
+        serialize_with = "write_optional_bus_url",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub left_leader: Option<BusUrl>,
+    /// The right leader's bus (teleop only).
+    #[serde(
+        deserialize_with = "parse_optional_bus_url",
+        serialize_with = "write_optional_bus_url",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub right_leader: Option<BusUrl>,
+    /// Use this firmware version instead of the one the arms report (0x4AF), e.g. `S-V1.8-6`: it selects the
+    /// MIT layout and the J2/J3 zero variant. For arms whose version reply is missing or known wrong.
+    #[serde(
+        deserialize_with = "parse_optional_firmware",
+        serialize_with = "write_optional_firmware",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub firmware: Option<FirmwareVersion>,
+}
+
+impl Default for BusesConfig {
+    fn default() -> Self {
+        BusesConfig {
+            left: BusUrl::Mem { name: "left".into() },
+            right: BusUrl::Mem { name: "right".into() },
+            left_leader: None,
+            right_leader: None,
+            firmware: None,
+        }
+    }
+}
+
+impl BusesConfig {
+    /// Every configured bus with its key, followers first.
+    pub fn all(&self) -> Vec<(&'static str, &BusUrl)> {
+        let mut out = vec![("buses.left", &self.left), ("buses.right", &self.right)];
+        if let Some(url) = &self.left_leader {
+            out.push(("buses.left_leader", url));
+        }
+        if let Some(url) = &self.right_leader {
+            out.push(("buses.right_leader", url));
+        }
+        out
+    }
+
+    /// Both followers' buses are in-process (`mem:`).
+    pub fn in_process(&self) -> bool {
+        matches!(self.left, BusUrl::Mem { .. }) && matches!(self.right, BusUrl::Mem { .. })
+    }
+
+    pub(crate) fn validate(&self, problems: &mut Problems) {
+        let all = self.all();
+        for (i, (key, url)) in all.iter().enumerate() {
+            if let Some((other, _)) = all[..i].iter().find(|(_, u)| u == url) {
+                // SPEC §1: one CAN interface per arm (a bus at ~50 % load cannot carry two).
+                problems.push(ConfigKeyError::new(
+                    *key,
+                    format!("\"{url}\""),
+                    format!("a different bus than {other} (one CAN interface per arm)"),
+                ));
+            }
+        }
+        for (key, url) in &all {
+            let logical = key.trim_start_matches("buses.");
+            if let BusUrl::Mem { name } = url
+                && name != logical
+            {
+                // hil_mock's world offers its buses under the logical names; another name finds nothing, and a
+                // swapped one would drive the other arm.
+                problems.push(ConfigKeyError::new(
+                    *key,
+                    format!("\"{url}\""),
+                    format!("\"mem:{logical}\" (the in-process world's buses are mem:left, mem:right, mem:left_leader, mem:right_leader)"),
+                ));
+            }
+        }
+        let mem = all.iter().filter(|(_, u)| matches!(u, BusUrl::Mem { .. })).count();
+        if mem != 0 && mem != all.len() {
+            // The in-process world serves every bus or none: a mix would pair a simulated arm with a real one.
+            let (key, url) = all.iter().find(|(_, u)| !matches!(u, BusUrl::Mem { .. })).copied().unwrap_or(all[0]);
+            problems.push(ConfigKeyError::new(
+                key,
+                format!("\"{url}\""),
+                "mem: like the other buses (the in-process hil_mock world serves every bus or none)",
+            ));
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// [enable]
+// ---------------------------------------------------------------------------------------------------------------
+
+/// `[enable]`: the driver's "Entering Holding" (SPEC §5), in seconds as the file writes them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnableSettings {
+    /// Joint feedback must be younger than this to start, s (SPEC 0.02; the same value as
+    /// `supervisor.startup.fresh_feedback_s`, which is filled from it).
+    pub fresh_feedback_s: f64,
+    /// Re-send the enable frame this often until all six drivers report enabled, s.
+    pub enable_retry_s: f64,
+    /// Give up enabling after this long, s.
+    pub enable_timeout_s: f64,
+    /// Enable frames to send at least (2 after a reset: "at least twice").
+    pub min_enable_frames: u8,
+    /// 0x151 speed during the start-up ramp [startup_speed_pct], %.
+    pub startup_speed_pct: u8,
+    /// [startup_ramp_s], s.
+    pub startup_ramp_s: f64,
+    /// Leave Enabling when |q_cmd − q_meas|∞ is below this, rad.
+    pub settle_tolerance_rad: f64,
+    /// The measured pose is moved into the hard limits by at most this, rad.
+    pub max_clamp_rad: f64,
+}
+
+impl Default for EnableSettings {
+    fn default() -> Self {
+        let d = hvla_drivers::arm::EnableConfig::default();
+        EnableSettings {
+            fresh_feedback_s: d.fresh_feedback.as_secs_f64(),
+            enable_retry_s: d.enable_retry.as_secs_f64(),
+            enable_timeout_s: d.enable_timeout.as_secs_f64(),
+            min_enable_frames: d.min_enable_frames,
+            startup_speed_pct: d.startup_speed_pct,
+            startup_ramp_s: d.startup_ramp.as_secs_f64(),
+            settle_tolerance_rad: d.settle_tolerance_rad,
+            max_clamp_rad: d.max_clamp_rad,
+        }
+    }
+}
+
+impl EnableSettings {
+    /// The driver's settings; `gripper_effort_n_m` is the effort while holding the measured stroke
+    /// (`gripper.close_effort_n_m`, as [`super::Config::enable_config`] passes it).
+    pub fn to_driver(&self, gripper_effort_n_m: f64) -> hvla_drivers::arm::EnableConfig {
+        hvla_drivers::arm::EnableConfig {
+            fresh_feedback: duration_s(self.fresh_feedback_s),
+            enable_retry: duration_s(self.enable_retry_s),
+            enable_timeout: duration_s(self.enable_timeout_s),
+            min_enable_frames: self.min_enable_frames,
+            startup_speed_pct: self.startup_speed_pct,
+            startup_ramp: duration_s(self.startup_ramp_s),
+            settle_tolerance_rad: self.settle_tolerance_rad,
+            max_clamp_rad: self.max_clamp_rad,
+            gripper_effort_n_m,
+        }
+    }
+
+    pub(crate) fn validate(&self, problems: &mut Problems) {
+        let positive = "a positive number of seconds";
+        need(problems, "enable.fresh_feedback_s", self.fresh_feedback_s, self.fresh_feedback_s > 0.0, positive);
+        need(problems, "enable.enable_retry_s", self.enable_retry_s, self.enable_retry_s > 0.0, positive);
+        need(
+            problems,
+            "enable.enable_timeout_s",
+            self.enable_timeout_s,
+            self.enable_timeout_s > self.enable_retry_s,
+            "a number of seconds longer than enable.enable_retry_s (default 2)",
+        );
+        need(
+            problems,
+            "enable.startup_ramp_s",
+            self.startup_ramp_s,
+            self.startup_ramp_s >= 0.0,
+            "a number of seconds ≥ 0 (SPEC 1.0)",
+        );
+        need(
+            problems,
+            "enable.settle_tolerance_rad",
+            self.settle_tolerance_rad,
+            self.settle_tolerance_rad > 0.0,
+            "a positive angle in rad (SPEC 2e-3)",
+        );
+        need(
+            problems,
+            "enable.max_clamp_rad",
+            self.max_clamp_rad,
+            self.max_clamp_rad >= 0.0,
+            "an angle ≥ 0 in rad (SPEC 0.01)",
+        );
+        if self.min_enable_frames == 0 {
+            problems.push(ConfigKeyError::new("enable.min_enable_frames", 0, "at least 1 enable frame"));
+        }
+        if !(1..=100).contains(&self.startup_speed_pct) {
+            problems.push(ConfigKeyError::new(
+                "enable.startup_speed_pct",
+                self.startup_speed_pct,
+                "1 to 100 % (SPEC: 10)",
+            ));
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// [gripper]
+// ---------------------------------------------------------------------------------------------------------------
+
+/// The largest gripper effort the protocol carries (0x159 bytes 4–5: 0–5000 × 0.001 N·m).
+pub const GRIPPER_EFFORT_WIRE_MAX_N_M: f64 = 5.0;
+/// The largest stroke of any PiPER gripper (0x47E: 70 mm small, 100 mm large).
+pub const GRIPPER_STROKE_MAX_M: f64 = 0.1;
+
+/// `[gripper]` (SPEC §5 "Gripper").
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GripperConfig {
+    /// g ≥ this → open [gripper_threshold].
+    pub threshold: f64,
+    /// The open stroke, m [gripper_open_m]; none: the max stroke the gripper reports (0x47E).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub open_m: Option<f64>,
+    /// Effort when closing (and while holding at enable) [gripper_close_effort_n_m], N·m.
+    pub close_effort_n_m: f64,
+    /// Cap on any commanded effort [gripper_max_effort_n_m], N·m.
+    pub max_effort_n_m: f64,
+    /// A change of state needs this long in the new state [gripper_min_dwell_s], s.
+    pub min_dwell_s: f64,
+}
+
+impl Default for GripperConfig {
+    fn default() -> Self {
+        GripperConfig { threshold: 0.5, open_m: None, close_effort_n_m: 1.0, max_effort_n_m: 2.0, min_dwell_s: 0.3 }
+    }
+}
+
+impl GripperConfig {
+    pub(crate) fn validate(&self, problems: &mut Problems) {
+        need(
+            problems,
+            "gripper.threshold",
+            self.threshold,
+            self.threshold > 0.0 && self.threshold < 1.0,
+            "a number strictly between 0 and 1 (SPEC 0.5)",
+        );
+        if let Some(open_m) = self.open_m {
+            need(
+                problems,
+                "gripper.open_m",
+                open_m,
+                open_m > 0.0 && open_m <= GRIPPER_STROKE_MAX_M,
+                "a stroke in m above 0 and at most 0.1 (the large gripper's 100 mm), or leave the key out for \
+                 the max stroke the gripper reports",
+            );
+        }
+        need(
+            problems,
+            "gripper.max_effort_n_m",
+            self.max_effort_n_m,
+            self.max_effort_n_m > 0.0 && self.max_effort_n_m <= GRIPPER_EFFORT_WIRE_MAX_N_M,
+            "a positive effort in N·m, at most 5 (what 0x159 carries; SPEC 2.0)",
+        );
+        need(
+            problems,
+            "gripper.close_effort_n_m",
+            self.close_effort_n_m,
+            self.close_effort_n_m > 0.0 && self.close_effort_n_m <= self.max_effort_n_m,
+            "a positive effort in N·m, at most gripper.max_effort_n_m (SPEC 1.0)",
+        );
+        need(
+            problems,
+            "gripper.min_dwell_s",
+            self.min_dwell_s,
+            self.min_dwell_s >= 0.0,
+            "a number of seconds ≥ 0 (SPEC 0.3)",
+        );
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// [policy]
+// ---------------------------------------------------------------------------------------------------------------
+
+/// Which policy backend `hvla run` uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BackendKind {
+    /// The scripted policy (real key-actions and chunks); refuses real buses unless allowed.
+    Demo,
+    /// Chunks from a JSON-lines file (`replay_path`).
+    Replay,
+}
+
+/// `[policy]`: the backend, its rate and prompt, and what `hvla check` verifies about it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicyConfig {
+    /// `demo` or `replay`.
+    pub backend: BackendKind,
+    /// The replay file (JSON lines, one chunk per line); a relative path is relative to the config file.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub replay_path: Option<PathBuf>,
+    /// Start the replay file over at its end.
+    pub replay_loop: bool,
+    /// The chunk rate, Hz: step j is due at t_obs + j/action_hz (the training data's rate; 30 for Cobot Magic).
+    pub action_hz: f64,
+    /// The task prompt sent with every observation.
+    pub prompt: String,
+    /// A backend call longer than this is `backend_timeout`, s.
+    pub backend_timeout_s: f64,
+    /// The checkpoint's `model_contract.json`; checked against this config and calibration when set.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model_contract: Option<PathBuf>,
+    /// The policy's expected p95 latency (trigger to hand-off), s; when given, `hvla check` decides whether the
+    /// execution mode is feasible (the daemon measures it again during warm-up).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub expected_latency_s: Option<f64>,
+    /// Let the demo backend drive buses that are not in-process (`--allow-demo-on-hardware` also does).
+    pub allow_demo_on_hardware: bool,
+    /// Chunk validation: largest position step per arm [max_step_m], m.
+    pub max_step_m: f64,
+    /// Chunk validation: largest geodesic rotation step per arm [max_step_rot_rad], rad.
+    pub max_step_rot_rad: f64,
+    /// Anchors with |pitch| > π/2 − this are counted as near gimbal lock, rad.
+    pub gimbal_margin_rad: f64,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        let limits = hvla_policy::prepare::ValidationLimits::new(30.0);
+        PolicyConfig {
+            backend: BackendKind::Demo,
+            replay_path: None,
+            replay_loop: false,
+            action_hz: 30.0,
+            prompt: String::new(),
+            backend_timeout_s: 5.0,
+            model_contract: None,
+            expected_latency_s: None,
+            allow_demo_on_hardware: false,
+            max_step_m: limits.max_step_m,
+            max_step_rot_rad: limits.max_step_rot_rad,
+            gimbal_margin_rad: limits.gimbal_margin_rad,
+        }
+    }
+}
+
+impl PolicyConfig {
+    /// The runner's chunk validation limits (`gripper_threshold` from `[gripper]`).
+    pub fn validation_limits(&self, gripper_threshold: f64) -> hvla_policy::prepare::ValidationLimits {
+        hvla_policy::prepare::ValidationLimits {
+            action_hz: self.action_hz,
+            gripper_threshold,
+            max_step_m: self.max_step_m,
+            max_step_rot_rad: self.max_step_rot_rad,
+            gimbal_margin_rad: self.gimbal_margin_rad,
+        }
+    }
+
+    /// The backend timeout as a duration.
+    pub fn backend_timeout(&self) -> Duration {
+        duration_s(self.backend_timeout_s)
+    }
+
+    pub(crate) fn validate(&self, problems: &mut Problems) {
+        need(
+            problems,
+            "policy.action_hz",
+            self.action_hz,
+            self.action_hz > 0.0 && self.action_hz <= 1000.0,
+            "a positive rate in Hz, at most 1000 (the training data's rate; 30 for Cobot Magic)",
+        );
+        need(
+            problems,
+            "policy.backend_timeout_s",
+            self.backend_timeout_s,
+            self.backend_timeout_s > 0.0,
+            "a positive number of seconds (default 5)",
+        );
+        if let Some(l) = self.expected_latency_s {
+            need(problems, "policy.expected_latency_s", l, l >= 0.0, "a number of seconds ≥ 0");
+        }
+        need(
+            problems,
+            "policy.max_step_m",
+            self.max_step_m,
+            self.max_step_m > 0.0,
+            "a positive distance in m (SPEC 0.03)",
+        );
+        need(
+            problems,
+            "policy.max_step_rot_rad",
+            self.max_step_rot_rad,
+            self.max_step_rot_rad > 0.0,
+            "a positive angle in rad (SPEC 0.1)",
+        );
+        need(
+            problems,
+            "policy.gimbal_margin_rad",
+            self.gimbal_margin_rad,
+            self.gimbal_margin_rad >= 0.0 && self.gimbal_margin_rad < std::f64::consts::FRAC_PI_2,
+            "an angle in rad from 0 to below π/2 (default 0.1)",
+        );
+        if self.backend == BackendKind::Replay && self.replay_path.is_none() {
+            problems.push(ConfigKeyError::new(
+                "policy.replay_path",
+                "(not set)",
+                "the replay file (JSON lines, one chunk per line) when policy.backend = \"replay\"",
+            ));
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// [telemetry]
+// ---------------------------------------------------------------------------------------------------------------
+
+/// `[telemetry]`: status lines, metrics and the flight recorder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TelemetryConfig {
+    /// A status line every this many seconds, s.
+    pub status_interval_s: f64,
+    /// Where flight recordings are written; a relative path is relative to the daemon's working directory.
+    pub flight_recorder_dir: PathBuf,
+    /// How much history a flight recording holds, s (SPEC: the last 2 s).
+    pub flight_recorder_s: f64,
+    /// Metrics are served on 127.0.0.1 at this port [metrics_port].
+    pub metrics_port: u16,
+}
+
+impl Default for TelemetryConfig {
+    fn default() -> Self {
+        TelemetryConfig {
+            status_interval_s: 1.0,
+            flight_recorder_dir: PathBuf::from("flight_recorder"),
+            flight_recorder_s: 2.0,
+            metrics_port: 9464,
+        }
+    }
+}
+
+impl TelemetryConfig {
+    pub(crate) fn validate(&self, problems: &mut Problems) {
+        need(
+            problems,
+            "telemetry.status_interval_s",
+            self.status_interval_s,
+            self.status_interval_s > 0.0,
+            "a positive number of seconds (default 1.0)",
+        );
+        need(
+            problems,
+            "telemetry.flight_recorder_s",
+            self.flight_recorder_s,
+            self.flight_recorder_s > 0.0 && self.flight_recorder_s <= 60.0,
+            "a positive number of seconds up to 60 (SPEC: 2; the recorder's ring is preallocated)",
+        );
+        if self.flight_recorder_dir.as_os_str().is_empty() {
+            problems.push(ConfigKeyError::new(
+                "telemetry.flight_recorder_dir",
+                "\"\"",
+                "a directory path (default \"flight_recorder\")",
+            ));
+        }
+        if self.metrics_port == 0 {
+            problems.push(ConfigKeyError::new("telemetry.metrics_port", 0, "a TCP port 1–65535 (SPEC 9464)"));
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// [kinematics]
+// ---------------------------------------------------------------------------------------------------------------
+
+/// `[kinematics]`: the arm description the safety layer loads.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KinematicsSettings {
+    /// The URDF; none: the project's asset compiled into the binary (`assets/piper_description.urdf`). A
+    /// relative path is relative to the config file.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub urdf_path: Option<PathBuf>,
+    /// The TCP distance along the flange z, m (SPEC §1: 0.145; a model contract fixes it too).
+    pub tcp_offset_m: f64,
+}
+
+impl Default for KinematicsSettings {
+    fn default() -> Self {
+        KinematicsSettings { urdf_path: None, tcp_offset_m: DEFAULT_TCP_OFFSET_M }
+    }
+}
+
+impl KinematicsSettings {
+    /// The safety crate's kinematics settings.
+    pub fn kinematics_config(&self) -> KinematicsConfig {
+        KinematicsConfig { tcp_offset_m: self.tcp_offset_m }
+    }
+
+    pub(crate) fn validate(&self, problems: &mut Problems) {
+        need(
+            problems,
+            "kinematics.tcp_offset_m",
+            self.tcp_offset_m,
+            self.tcp_offset_m >= 0.0 && self.tcp_offset_m <= 0.5,
+            "a distance along the flange z from 0 to 0.5 m (the PiPER gripper's is 0.145)",
+        );
+    }
+}
