@@ -5,5 +5,7 @@ pub mod can_tool;
 pub mod cli;
 pub mod config;
 pub mod executor;
+pub mod gate;
 pub mod mock_cmd;
+pub mod preparer;
 pub mod trajectory;
