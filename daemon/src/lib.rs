@@ -6,5 +6,7 @@ pub mod check_cmd;
 pub mod cli;
 pub mod config;
 pub mod executor;
+pub mod gate;
 pub mod mock_cmd;
+pub mod preparer;
 pub mod trajectory;
