@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 use hvla_drivers::protocol::{FirmwareProfile, FirmwareVersion};
 
-use crate::{can_dump, can_tool, check_cmd, mock_cmd};
+use crate::{can_dump, can_tool, check_cmd, mock_cmd, run_cmd};
 
 /// hvla: the on-robot runtime for the H-VLA policy on AgileX PiPER arms.
 #[derive(Debug, Parser)]
@@ -17,6 +17,13 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Run the arms with the policy (deployment). Without CONFIG: simulated arms in-process and the demo policy.
+    ///
+    /// Enables both arms from where they are (nothing moves before Holding), runs the policy at 200 Hz
+    /// through the safety layer, and on Ctrl-C / SIGTERM (or the end of the demo script, or --duration-s)
+    /// stops, parks, disables and exits 0. Exit 3: the arms are still powered (a fault, or parking
+    /// failed); exit 1: it could not start (the message says why).
+    Run(run_cmd::RunArgs),
     /// Tools for people debugging a PiPER CAN bus.
     #[command(subcommand)]
     Can(CanCommand),
@@ -99,6 +106,7 @@ pub fn run(cli: Cli) -> ExitCode {
             can_tool::run_lines(&args.objects, |line| can_tool::encode_line(line, &profile))
         }
         Command::Can(CanCommand::Dump(args)) => can_dump::run(&args),
+        Command::Run(args) => run_cmd::run(&args),
         Command::Mock(args) => mock_cmd::run(&args),
         Command::Check(args) => check_cmd::run(&args),
     }

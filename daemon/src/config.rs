@@ -50,8 +50,8 @@ pub use calibration::{
 };
 pub use checks::{Derived, LatencyBudget};
 pub use sections::{
-    BackendKind, BusesConfig, ControlConfig, EnableSettings, GRIPPER_EFFORT_WIRE_MAX_N_M, GRIPPER_STROKE_MAX_M,
-    GripperConfig, KinematicsSettings, MAX_TICK_HZ, MIN_TICK_HZ, PolicyConfig, TelemetryConfig,
+    BackendKind, BusesConfig, ControlConfig, DemoScript, EnableSettings, GRIPPER_EFFORT_WIRE_MAX_N_M,
+    GRIPPER_STROKE_MAX_M, GripperConfig, KinematicsSettings, MAX_TICK_HZ, MIN_TICK_HZ, PolicyConfig, TelemetryConfig,
 };
 
 /// The default main config (`assets/config/hvla.toml`), compiled in.

@@ -826,3 +826,134 @@ mod tests {
         assert!(text.len() < 1000, "{} characters", text.len());
     }
 }
+
+/// Distance travelled (along +v) while going from velocity `v0` and acceleration `a0` to velocity `vt ≥ v0` and
+/// acceleration 0 as fast as the limits allow (jerk ±`jerk`, |acceleration| ≤ `accel`): the run-up a target
+/// velocity needs. `a0` is clamped into [0, accel]: a negative one only lengthens the run-up, and leaving it out
+/// keeps the estimate on the short side (the cap below then errs towards leaving the target alone).
+fn run_up_m(v0: f64, a0: f64, vt: f64, accel: f64, jerk: f64) -> f64 {
+    let a0 = a0.clamp(0.0, accel);
+    let dv = vt - v0;
+    // The velocity the acceleration already "carries" while it ramps down to 0.
+    let carried = a0 * a0 / (2.0 * jerk);
+    if dv <= carried {
+        // Reaching vt without overshooting its velocity is impossible anyway; treat it as reachable now.
+        return 0.0;
+    }
+    // Peak acceleration of the triangular profile, capped by `accel` (then a plateau).
+    let a_peak = ((2.0 * jerk * dv + a0 * a0) / 2.0).sqrt().min(accel);
+    let t1 = (a_peak - a0) / jerk;
+    let v1 = v0 + a0 * t1 + 0.5 * jerk * t1 * t1;
+    let d1 = v0 * t1 + 0.5 * a0 * t1 * t1 + jerk * t1 * t1 * t1 / 6.0;
+    let t3 = a_peak / jerk;
+    let t2 = ((vt - v1 - a_peak * a_peak / (2.0 * jerk)) / a_peak).max(0.0);
+    let d2 = v1 * t2 + 0.5 * a_peak * t2 * t2;
+    let v2 = v1 + a_peak * t2;
+    let d3 = v2 * t3 + 0.5 * a_peak * t3 * t3 - jerk * t3 * t3 * t3 / 6.0;
+    d1 + d2 + d3
+}
+
+/// The target velocity Ruckig can actually meet at the target position: per joint, the largest |v| ≤ |v_t| (same
+/// sign) whose jerk- and acceleration-limited run-up from the current state fits in the gap to the target.
+///
+/// Why: Ruckig is time-optimal from state to state. A reference that accelerates faster than the limits (a chunk
+/// starting at speed, a steep blend) puts the target a few mm ahead at a speed that cannot be reached over those
+/// mm; the time-optimal way there is to back up first and take a run-up, so the arm would start by moving *away*
+/// from where the policy wants it. With the target velocity capped to what the gap allows, Ruckig accelerates
+/// toward the reference and catches up instead. When the run-up fits (steady tracking, decelerating) v_t is
+/// returned unchanged. Allocation-free: a fixed 24-step bisection per joint that needs it.
+pub fn reachable_target_velocity(
+    state: &JointMotion,
+    target_q_rad: &[f64; ARM_JOINTS],
+    target_qd_rad_s: &[f64; ARM_JOINTS],
+    accel_rad_s2: f64,
+    jerk_rad_s3: f64,
+) -> [f64; ARM_JOINTS] {
+    std::array::from_fn(|j| {
+        let vt = target_qd_rad_s[j];
+        if vt == 0.0 || !vt.is_finite() {
+            return vt;
+        }
+        // Work along +v_t.
+        let sign = vt.signum();
+        let (v0, a0, vt_abs) = (state.qd_rad_s[j] * sign, state.qdd_rad_s2[j] * sign, vt.abs());
+        let gap = (target_q_rad[j] - state.q_rad[j]) * sign;
+        let fits = |v: f64| run_up_m(v0, a0, v, accel_rad_s2, jerk_rad_s3) <= gap.max(0.0);
+        if vt_abs <= v0 || fits(vt_abs) {
+            return vt;
+        }
+        // The largest reachable speed in [lo, |v_t|]; lo = the current speed along v_t (or 0), which needs no run-up.
+        let (mut lo, mut hi) = (v0.max(0.0), vt_abs);
+        if !fits(lo) {
+            return sign * lo;
+        }
+        for _ in 0..24 {
+            let mid = 0.5 * (lo + hi);
+            if fits(mid) {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        sign * lo
+    })
+}
+
+#[cfg(test)]
+mod reachable_tests {
+    use super::*;
+
+    #[test]
+    fn the_cap_only_acts_when_the_run_up_does_not_fit() {
+        let at_rest = JointMotion::default();
+        let target = [0.0028, 0.0, -0.5, 0.0, 0.0, 0.0];
+        let v = reachable_target_velocity(&at_rest, &target, &[0.28, 0.0, 0.5, 0.0, 0.0, 0.0], 4.0, 50.0);
+        // From rest, jerk-limited only: d = Δv^1.5/√j → Δv = (d·√j)^(2/3) = (0.0028·√50)^(2/3).
+        let expected = (0.0028f64 * 50f64.sqrt()).powf(2.0 / 3.0);
+        assert!((v[0] - expected).abs() < 1e-6, "{v:?} vs {expected}");
+        assert!((run_up_m(0.0, 0.0, v[0], 4.0, 50.0) - 0.0028).abs() < 1e-6);
+        // A target behind the arm: no run-up toward it, so its velocity must vanish from rest.
+        assert_eq!(v[2], 0.0);
+        // Steady tracking at 1.4 rad/s, target T_la = 0.02 s ahead at the same speed: untouched.
+        let moving = JointMotion { qd_rad_s: [1.4, 0.0, 0.0, 0.0, 0.0, 0.0], ..JointMotion::default() };
+        let v = reachable_target_velocity(
+            &moving,
+            &[0.028, 0.0, 0.0, 0.0, 0.0, 0.0],
+            &[1.4, 0.0, 0.0, 0.0, 0.0, 0.0],
+            4.0,
+            50.0,
+        );
+        assert_eq!(v[0], 1.4);
+        // Decelerating is never capped.
+        let v = reachable_target_velocity(
+            &moving,
+            &[0.001, 0.0, 0.0, 0.0, 0.0, 0.0],
+            &[0.5, 0.0, 0.0, 0.0, 0.0, 0.0],
+            4.0,
+            50.0,
+        );
+        assert_eq!(v[0], 0.5);
+    }
+
+    #[test]
+    fn the_run_up_matches_a_numerical_integration() {
+        // Integrate the same three-phase profile finely and compare.
+        for &(v0, a0, vt) in &[(0.0, 0.0, 1.0), (0.3, 2.0, 1.2), (-0.2, 0.0, 0.5), (0.0, 0.0, 0.05)] {
+            let (a_max, j_max) = (4.0, 50.0);
+            let (mut v, mut a, mut d, dt) = (v0, f64::max(a0, 0.0), 0.0, 1e-6);
+            // Ramp up, hold, ramp down when the remaining ramp-down would reach vt.
+            while v + a * a / (2.0 * j_max) < vt {
+                a = (a + j_max * dt).min(a_max);
+                v += a * dt;
+                d += v * dt;
+            }
+            while a > 0.0 {
+                a = (a - j_max * dt).max(0.0);
+                v += a * dt;
+                d += v * dt;
+            }
+            let analytic = run_up_m(v0, a0, vt, a_max, j_max);
+            assert!((analytic - d).abs() < 2e-4, "{v0} {a0} {vt}: {analytic} vs {d}");
+        }
+    }
+}

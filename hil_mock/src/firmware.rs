@@ -79,6 +79,11 @@ pub struct FollowerFirmware {
     pub qd_rad_s: [f64; 6],
     /// The target the controller holds: the last one received, forever (no watchdog).
     pub target_rad: [f64; 6],
+    /// The streamed target's velocity as the controller estimates it (its feed-forward), rad/s.
+    pub target_velocity_rad_s: [f64; 6],
+    /// The target at its last change, and the time since that change, per joint (the estimate's inputs).
+    last_target_rad: [f64; 6],
+    since_target_change_s: [f64; 6],
     pub enabled: [bool; 6],
     pub control_mode: ControlMode,
     pub move_mode: MoveMode,
@@ -140,6 +145,9 @@ fn all_or_one(m: MotorSelect) -> core::ops::Range<usize> {
     }
 }
 
+/// A streamed target that has not changed for this long is standing still (2.5 periods of a 200 Hz stream).
+const TARGET_STREAM_GAP_S: f64 = 0.0125;
+
 impl FollowerFirmware {
     /// Powered, disabled, standby, at the configured initial pose.
     pub fn new(config: FollowerConfig, start: MonoTime) -> FollowerFirmware {
@@ -149,6 +157,9 @@ impl FollowerFirmware {
             q_rad: config.initial_q_rad,
             qd_rad_s: [0.0; 6],
             target_rad: config.initial_q_rad,
+            target_velocity_rad_s: [0.0; 6],
+            last_target_rad: config.initial_q_rad,
+            since_target_change_s: [0.0; 6],
             enabled: [false; 6],
             control_mode: ControlMode::Standby,
             move_mode: MoveMode::MoveP,
@@ -177,6 +188,8 @@ impl FollowerFirmware {
     /// A stale target from an earlier run: executed as soon as the arm is enabled in MOVE J.
     pub fn set_stale_target(&mut self, target_rad: [f64; 6]) {
         self.target_rad = target_rad;
+        self.last_target_rad = target_rad;
+        self.target_velocity_rad_s = [0.0; 6];
     }
 
     fn profile(&self) -> FirmwareProfile {
@@ -373,19 +386,41 @@ impl FollowerFirmware {
             && self.move_mode == MoveMode::MoveJ
     }
 
+    /// The target's velocity from its changes: a host streaming targets (at 200 Hz, as the SDK demos and hvla
+    /// do) moves it every few ms; a target that has not changed for [`TARGET_STREAM_GAP_S`] is standing still.
+    fn estimate_target_velocity(&mut self, dt_s: f64) {
+        for i in 0..6 {
+            self.since_target_change_s[i] += dt_s;
+            if self.target_rad[i] != self.last_target_rad[i] {
+                let elapsed = self.since_target_change_s[i];
+                let v = (self.target_rad[i] - self.last_target_rad[i]) / elapsed.max(1e-9);
+                // A jump (faster than the motor can go) or a change after a pause is a new set-point, not a stream.
+                self.target_velocity_rad_s[i] =
+                    if elapsed <= TARGET_STREAM_GAP_S && v.abs() <= self.max_speed_rad_s[i] { v } else { 0.0 };
+                self.last_target_rad[i] = self.target_rad[i];
+                self.since_target_change_s[i] = 0.0;
+            } else if self.since_target_change_s[i] > TARGET_STREAM_GAP_S {
+                self.target_velocity_rad_s[i] = 0.0;
+            }
+        }
+    }
+
     /// Advances the arm by `dt_s`.
     pub fn physics(&mut self, dt_s: f64, faults: &ArmFaults) {
         let tracking = self.tracking();
+        self.estimate_target_velocity(dt_s);
         for i in 0..6 {
             let powered = self.enabled[i] && !faults.motor_disabled(i);
             if tracking && powered {
                 let v_max = self.max_speed_rad_s[i] * self.speed_pct as f64 / 100.0;
                 let a_max = self.config.max_accel_rad_s2[i];
-                // Approach the target as fast as the speed %, the acceleration limit (so it can still
-                // stop without overshoot) and the position loop's lag allow.
+                // Follow a streamed target with its velocity as feed-forward, and close the remaining gap as
+                // fast as the position loop's lag and the acceleration limit (so it can still stop without
+                // overshoot) allow, within the speed %.
                 let err = self.target_rad[i] - self.q_rad[i];
                 let v_stop = (2.0 * a_max * err.abs()).sqrt();
-                let v_des = err.signum() * (err.abs() / self.config.track_lag_s).min(v_stop).min(v_max);
+                let v_fb = err.signum() * (err.abs() / self.config.track_lag_s).min(v_stop);
+                let v_des = (self.target_velocity_rad_s[i] + v_fb).clamp(-v_max, v_max);
                 let dv = (v_des - self.qd_rad_s[i]).clamp(-a_max * dt_s, a_max * dt_s);
                 self.qd_rad_s[i] += dv;
             } else if self.estop || (!powered && (self.dropping || faults.motor_disabled(i)) && (i == 1 || i == 2)) {

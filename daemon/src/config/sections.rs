@@ -480,6 +480,51 @@ pub struct PolicyConfig {
     pub max_step_rot_rad: f64,
     /// Anchors with |pitch| > π/2 − this are counted as near gimbal lock, rad.
     pub gimbal_margin_rad: f64,
+    /// `[policy.demo]`: the demo backend's script.
+    pub demo: DemoScript,
+}
+
+/// `[policy.demo]`: where the demo script goes, in the third-person camera's frame (OpenCV axes: x right, y down,
+/// z forward), relative to each arm's position at the first observation. The defaults suit a start at the rest
+/// pose with hil_mock's camera: there J2 and J3 sit on their limits and the wrist is singular, so the script moves
+/// straight up (camera −y·sin + −z·cos of the 36° downward view) and returns a little above the start, leaving the
+/// last centimetres to parking.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DemoScript {
+    /// Each arm's "object", `[left, right]`, m.
+    pub reach_offset_cam_m: [[f64; 3]; 2],
+    /// The lift after grasping, m.
+    pub lift_cam_m: [f64; 3],
+    /// Where "return" ends relative to the start, m.
+    pub return_offset_cam_m: [f64; 3],
+    /// Position step per chunk step, m (≤ policy.max_step_m).
+    pub speed_m_per_step: f64,
+}
+
+impl Default for DemoScript {
+    fn default() -> Self {
+        DemoScript {
+            reach_offset_cam_m: [[0.0, -0.059, -0.080], [0.0, -0.047, -0.064]],
+            lift_cam_m: [0.0, -0.03, -0.04],
+            return_offset_cam_m: [0.0, -0.024, -0.032],
+            speed_m_per_step: 0.004,
+        }
+    }
+}
+
+impl DemoScript {
+    /// The demo backend's settings at `action_hz`.
+    pub fn demo_config(&self, action_hz: f64) -> hvla_policy::backends::demo::DemoConfig {
+        hvla_policy::backends::demo::DemoConfig {
+            action_hz,
+            reach_offset_cam_m: self.reach_offset_cam_m,
+            lift_cam_m: self.lift_cam_m,
+            return_offset_cam_m: self.return_offset_cam_m,
+            speed_m_per_step: self.speed_m_per_step,
+            ..hvla_policy::backends::demo::DemoConfig::default()
+        }
+    }
 }
 
 impl Default for PolicyConfig {
@@ -498,6 +543,7 @@ impl Default for PolicyConfig {
             max_step_m: limits.max_step_m,
             max_step_rot_rad: limits.max_step_rot_rad,
             gimbal_margin_rad: limits.gimbal_margin_rad,
+            demo: DemoScript::default(),
         }
     }
 }

@@ -46,6 +46,10 @@ pub struct DemoConfig {
     pub object_cam_m: Option<[[f64; 3]; 2]>,
     /// The lift after grasping (m); camera "up" is −y.
     pub lift_cam_m: [f64; 3],
+    /// Where "return" ends, relative to the start position (m; zero = the start itself). A start at the rest
+    /// pose sits on the J2/J3 limits with the wrist singular (J4 ∥ J6), where holding the orientation down to the
+    /// last millimetre is beyond the IK's residual bound; a return a little above it leaves the rest to parking.
+    pub return_offset_cam_m: [f64; 3],
     /// Position step per chunk step (m).
     pub speed_m_per_step: f64,
     /// Rotation step per chunk step (rad, sum of the Euler components: bounds the geodesic step).
@@ -62,6 +66,7 @@ impl Default for DemoConfig {
             reach_offset_cam_m: [[0.03, 0.06, 0.02], [-0.05, 0.10, 0.05]],
             object_cam_m: None,
             lift_cam_m: [0.0, -0.06, 0.0],
+            return_offset_cam_m: [0.0; 3],
             speed_m_per_step: 0.008,
             rot_speed_rad_per_step: 0.03,
             arrive_tol_m: 0.004,
@@ -150,7 +155,9 @@ impl DemoBackend {
         let mut at = script.start;
         let set_pos = |u: &mut ArmVector, p: [f64; 3]| u[..3].copy_from_slice(&p);
         let lifted = [0, 1, 2].map(|i| script.object_m[i] + self.config.lift_cam_m[i]);
+        let home = [0, 1, 2].map(|i| script.start[i] + self.config.return_offset_cam_m[i]);
         let mut key = script.start;
+        set_pos(&mut key, home);
         // (target pose and gripper of this phase, key-action = pose at the next gripper transition)
         match script.phase {
             DemoPhase::Reach | DemoPhase::Close => {
@@ -165,10 +172,12 @@ impl DemoBackend {
                 key[6] = 1.0;
             }
             DemoPhase::Return => {
+                set_pos(&mut at, home);
                 at[6] = 0.0;
                 key[6] = 1.0;
             }
             DemoPhase::Release | DemoPhase::Done => {
+                set_pos(&mut at, home);
                 at[6] = 1.0;
                 key[6] = 1.0;
             }

@@ -1,0 +1,562 @@
+//! `hvla run [CONFIG]`: deployment. With no CONFIG: in-process hil_mock arms and the demo policy — enable from the rest pose, run the demo script once, park, exit 0.
+//!
+//! Threads: the control thread (SCHED_FIFO unless `--no-rt`; [`crate::control`]), the policy runner and its
+//! backend worker (`hvla_policy::runner`), the camera capture thread, the in-process world (when the buses are
+//! `mem:`), and this thread, which prints the status line, keeps the flight recorder, and plays the run script
+//! (start, start, park) and the signals into the control thread's inbox.
+
+#![allow(non_snake_case)] // frame names: world_T_base, base_T_ee, cam_T_base
+
+use std::collections::VecDeque;
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread;
+use std::time::{Duration, Instant};
+
+use clap::Args;
+use hvla_drivers::bus::{self, Bus, MemNetwork};
+use hvla_drivers::camera::{Camera, CameraFrame as DriverFrame, CameraName};
+use hvla_drivers::protocol::FirmwareProfile;
+use hvla_drivers::time::{Clock, MonoTime, MonotonicClock};
+use hvla_hil_mock::camera::{SyntheticCamera, SyntheticSceneConfig};
+use hvla_hil_mock::faults::FaultSchedule;
+use hvla_hil_mock::world::World;
+use hvla_policy::backends::demo::{BusKind, DemoBackend, DemoPhase};
+use hvla_policy::backends::replay::ReplayBackend;
+use hvla_policy::chunk::{BackendError, PolicyBackend, RawChunk};
+use hvla_policy::frames::{FrameStore, ObservationBuilder, ObservationConfig, state_sample_channel};
+use hvla_policy::observation::{CameraFrame, CameraId, Observation};
+use hvla_policy::runner::{MonoClock, RunnerConfig, spawn_runner};
+use hvla_safety::kinematics::JointLimits;
+use hvla_safety::supervisor::{OperatorCommand, State, Transition};
+
+use crate::config::{BackendKind, Config};
+use crate::control::arm_io::ArmIo;
+use crate::control::driver::{LoopCommand, RunEnd, run_ticks};
+use crate::control::pacer::WallPacer;
+use crate::control::startup::{self, LoopConfig, LoopLinks};
+use crate::control::{LoopCounters, SharedFlags, TickRecord, rt};
+use crate::preparer::IkChunkPreparer;
+
+/// `hvla run`.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// The config file (TOML, with its included calibration.toml). None: the built-in in-process hil_mock arms
+    /// and the demo policy.
+    pub config: Option<PathBuf>,
+    /// Run without SCHED_FIFO, CPU affinity and mlockall (warns once; jitter is reported as non-RT). Required on
+    /// real buses when the real-time set-up is not permitted.
+    #[arg(long)]
+    pub no_rt: bool,
+    /// Shut down (park, disable) after this many seconds, as Ctrl-C does.
+    #[arg(long, value_name = "SECONDS")]
+    pub duration_s: Option<f64>,
+    /// The speed override 0.1–1.0 (the chunk clock's rate) for first runs.
+    #[arg(long, value_name = "SCALE")]
+    pub speed_scale: Option<f64>,
+}
+
+/// The daemon's clock for the policy runner (the same CLOCK_MONOTONIC as `MonoTime`).
+#[derive(Debug, Clone, Copy)]
+struct DaemonClock;
+
+impl MonoClock for DaemonClock {
+    fn now_ns(&self) -> u64 {
+        MonotonicClock.now().as_nanos()
+    }
+}
+
+/// The demo backend, telling this thread when its script is over.
+struct DemoWatch {
+    inner: DemoBackend,
+    done: Arc<AtomicBool>,
+    phases: Option<[DemoPhase; 2]>,
+}
+
+impl PolicyBackend for DemoWatch {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+
+    fn infer(&mut self, observation: &Observation) -> Result<RawChunk, BackendError> {
+        let out = self.inner.infer(observation);
+        let phases = self.inner.phases();
+        if phases != self.phases
+            && let Some(p) = phases
+        {
+            // The backend worker thread, not the control thread: printing here is fine.
+            eprintln!("hvla run: demo: left {:?}, right {:?}", p[0], p[1]);
+        }
+        self.phases = phases;
+        if phases.is_some_and(|p| p.iter().all(|&ph| ph == DemoPhase::Done)) {
+            self.done.store(true, Ordering::Release);
+        }
+        out
+    }
+}
+
+fn fail(message: impl std::fmt::Display) -> ExitCode {
+    eprintln!("hvla run: {message}");
+    ExitCode::from(1)
+}
+
+/// Runs `hvla run`.
+pub fn run(args: &RunArgs) -> ExitCode {
+    let config = match &args.config {
+        Some(path) => match Config::load(path) {
+            Ok(c) => c,
+            Err(e) => return fail(e),
+        },
+        None => Config::default_in_process(),
+    };
+    if let Some(s) = args.speed_scale
+        && !(0.1..=1.0).contains(&s)
+    {
+        return fail(format!("--speed-scale {s} is not allowed: expected 0.1 to 1.0"));
+    }
+    match run_with(&config, args) {
+        Ok(code) => code,
+        Err(e) => fail(e),
+    }
+}
+
+/// The in-process world and the thread stepping it (1 kHz on CLOCK_MONOTONIC).
+struct WorldThread {
+    world: Arc<Mutex<World>>,
+    network: Arc<MemNetwork>,
+    stop: Arc<AtomicBool>,
+    thread: Option<thread::JoinHandle<()>>,
+}
+
+impl WorldThread {
+    fn start(config: &Config, clock: Arc<dyn Clock>) -> Result<WorldThread, String> {
+        let world_config = config.mock.world_config()?;
+        let world = World::new(world_config, clock, FaultSchedule::default());
+        let network = world.network().clone();
+        let world = Arc::new(Mutex::new(world));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (w, s) = (world.clone(), stop.clone());
+        let thread = thread::Builder::new()
+            .name("hil-mock-world".into())
+            .spawn(move || {
+                while !s.load(Ordering::Acquire) {
+                    match w.lock() {
+                        Ok(mut world) => world.step(),
+                        Err(_) => return,
+                    }
+                    thread::sleep(Duration::from_millis(1));
+                }
+            })
+            .map_err(|e| format!("cannot start the simulated world's thread: {e}"))?;
+        Ok(WorldThread { world, network, stop, thread: Some(thread) })
+    }
+}
+
+impl Drop for WorldThread {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The third-person camera's capture thread: frames into the frame store; a dead camera raises `camera_lost`.
+fn start_camera(
+    mut camera: Box<dyn Camera>,
+    store: Arc<FrameStore>,
+    flags: Arc<SharedFlags>,
+    stop: Arc<AtomicBool>,
+) -> Result<thread::JoinHandle<()>, String> {
+    thread::Builder::new()
+        .name(format!("camera-{}", camera.name().as_str()))
+        .spawn(move || {
+            let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                let mut frame = DriverFrame::new(camera.name());
+                let mut failures = 0u32;
+                while !stop.load(Ordering::Acquire) {
+                    match camera.next_frame(&mut frame, Duration::from_millis(500)) {
+                        Ok(()) => {
+                            failures = 0;
+                            let pixels: Arc<[u8]> = Arc::from(frame.rgb.as_slice());
+                            if let Ok(f) = CameraFrame::new(
+                                CameraId::High,
+                                frame.stamp.as_nanos(),
+                                frame.width_px,
+                                frame.height_px,
+                                pixels,
+                            ) {
+                                store.publish(f);
+                            }
+                        }
+                        Err(e) => {
+                            failures += 1;
+                            if failures == 1 {
+                                eprintln!("hvla run: {e}");
+                            }
+                            flags.camera_lost.store(true, Ordering::Release);
+                        }
+                    }
+                }
+            }));
+            if result.is_err() {
+                flags.thread_panicked.store(true, Ordering::Release);
+            }
+        })
+        .map_err(|e| format!("cannot start the camera thread: {e}"))
+}
+
+/// Everything the status line and the summary need from the control thread's records.
+#[derive(Default)]
+struct Watch {
+    state: Option<State>,
+    last_transition: Option<Transition>,
+    enable_refused: Option<Transition>,
+    was_running: bool,
+    compute_ns: Vec<u64>,
+    max_ticks_seen: u64,
+}
+
+fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
+    let clock: Arc<dyn Clock> = Arc::new(MonotonicClock);
+    let in_process = config.in_process();
+    let world = if in_process { Some(WorldThread::start(config, clock.clone())?) } else { None };
+    let network = world.as_ref().map(|w| w.network.clone());
+    let profile = config.buses.firmware.map_or(FirmwareProfile::SDK_DEFAULT, FirmwareProfile::for_version);
+    let open = |url| -> Result<Box<dyn Bus>, String> {
+        bus::open(url, clock.clone(), network.as_deref()).map_err(|e| e.to_string())
+    };
+    let mut arms = [ArmIo::new(open(&config.buses.left)?, profile), ArmIo::new(open(&config.buses.right)?, profile)];
+    let lc = LoopConfig::from_config(config);
+
+    // Start-up (allocation allowed): queries, models, limits.
+    let results = startup::query_arms(&mut arms, &mut WallPacer, &lc).map_err(|e| e.to_string())?;
+    let (facts, model) =
+        startup::arm_facts(&results, &lc, &|v| startup::load_model(config, v)).map_err(|e| e.to_string())?;
+    for (i, f) in facts.iter().enumerate() {
+        eprintln!(
+            "hvla run: {} arm: firmware {}, gripper max stroke {:.3} m",
+            ["left", "right"][i],
+            f.results.firmware,
+            f.results.gripper_max_stroke_m
+        );
+    }
+
+    // The policy: observation builder, preparer, backend, runner.
+    let flags = Arc::new(SharedFlags::default());
+    let store = Arc::new(FrameStore::new());
+    let (state_tx, state_rx) = state_sample_channel(256);
+    let cam_T_base = config.cam_T_bases();
+    let observations = ObservationBuilder::new(store.clone(), Some(state_rx), cam_T_base, ObservationConfig::default());
+    let limits: [JointLimits; 2] = std::array::from_fn(|i| {
+        let mut l = *model.limits();
+        for j in 0..6 {
+            (l.lower_rad[j], l.upper_rad[j]) = facts[i].hard_limits[j];
+        }
+        l
+    });
+    let preparer =
+        IkChunkPreparer::new(config.ik.clone(), [model.clone(), model.clone()], limits, config.policy.action_hz)
+            .map_err(|e| e.to_string())?;
+    let preparer_handle = preparer.handle();
+    let demo_done = Arc::new(AtomicBool::new(false));
+    let buses_kind = if in_process { BusKind::Simulated } else { BusKind::Real };
+    let backend: Box<dyn PolicyBackend> = match config.policy.backend {
+        BackendKind::Demo => {
+            let demo = DemoBackend::new(
+                config.policy.demo.demo_config(config.policy.action_hz),
+                buses_kind,
+                config.policy.allow_demo_on_hardware,
+            )
+            .map_err(|e| e.to_string())?;
+            Box::new(DemoWatch { inner: demo, done: demo_done.clone(), phases: None })
+        }
+        BackendKind::Replay => {
+            let path =
+                config.policy.replay_path.as_deref().ok_or("policy.replay_path is not set (backend = replay)")?;
+            Box::new(ReplayBackend::from_path(path, config.policy.replay_loop).map_err(|e| e.to_string())?)
+        }
+    };
+    let mut runner_config = RunnerConfig::new(config.policy.validation_limits(config.gripper.threshold), cam_T_base);
+    runner_config.backend_timeout = config.policy.backend_timeout();
+    let parts = spawn_runner(runner_config, backend, Box::new(preparer), Box::new(observations), Arc::new(DaemonClock))
+        .map_err(|e| format!("cannot start the policy runner: {e}"))?;
+
+    // The camera.
+    let camera_stop = Arc::new(AtomicBool::new(false));
+    let camera_thread = match &world {
+        Some(w) => {
+            let mut scene = SyntheticSceneConfig { fps: 15.0, ..SyntheticSceneConfig::default() };
+            scene.world_T_base = config.workcell().world_T_base;
+            let camera = SyntheticCamera::new(CameraName::High, scene, w.world.clone(), clock.clone())
+                .map_err(|e| e.to_string())?;
+            Some(start_camera(Box::new(camera), store.clone(), flags.clone(), camera_stop.clone())?)
+        }
+        None => {
+            return Err("hvla run on real buses needs a camera backend (V4L2 arrives with the camera issue); use \
+                        `hvla run` with the default in-process config for now"
+                .into());
+        }
+    };
+
+    // The loop.
+    let gates = startup::gates(config, clock.clone()).map_err(|e| e.to_string())?;
+    let (telemetry_tx, mut telemetry_rx) = rtrb::RingBuffer::<TickRecord>::new(2048);
+    let links = LoopLinks {
+        consumer: parts.consumer,
+        trigger: Box::new(parts.trigger),
+        state_tx: Some(state_tx),
+        telemetry: Some(telemetry_tx),
+        flags: flags.clone(),
+    };
+    let mut ctl = startup::build(&lc, arms, &facts, model, gates, links).map_err(|e| e.to_string())?;
+    startup::seed_from_feedback(&mut ctl);
+    if let Some(s) = args.speed_scale {
+        ctl.set_speed_scale(s).map_err(|e| e.to_string())?;
+    }
+    let (mut inbox_tx, mut inbox_rx) = rtrb::RingBuffer::<LoopCommand>::new(64);
+    let rt_request =
+        rt::RtRequest { priority: i32::from(config.control.rt_priority), cpu: config.control.cpu, lock_memory: true };
+    let want_rt = config.control.realtime && !args.no_rt;
+    let real_buses = !in_process;
+    let control = thread::Builder::new()
+        .name("hvla-control".into())
+        .spawn(move || -> Result<(RunEnd, LoopCounters, bool), String> {
+            let mut rt_ok = false;
+            if want_rt {
+                match rt::apply(&rt_request) {
+                    Ok(()) => rt_ok = true,
+                    Err(e) if real_buses => return Err(e.to_string()),
+                    Err(e) => eprintln!("hvla run: warning: {e}; continuing without real-time (simulated arms)"),
+                }
+            } else {
+                eprintln!("hvla run: warning: real-time set-up skipped (--no-rt); jitter is non-RT");
+            }
+            let end = run_ticks(&mut ctl, &mut WallPacer, &mut inbox_rx, None);
+            Ok((end, *ctl.counters(), rt_ok))
+        })
+        .map_err(|e| format!("cannot start the control thread: {e}"))?;
+
+    // This thread: signals, the run script, the status line, the flight recorder.
+    let signals = Arc::new(AtomicU32::new(0));
+    {
+        let s = signals.clone();
+        // A second handler (tests run several commands in one process) is refused; Ctrl-C then ends the process.
+        let _ = ctrlc::set_handler(move || {
+            s.fetch_add(1, Ordering::AcqRel);
+        });
+    }
+    let started = Instant::now();
+    let status_every = Duration::from_secs_f64(config.telemetry.status_interval_s.max(0.1));
+    let mut next_status = started + status_every;
+    let recorder_len = (config.telemetry.flight_recorder_s * f64::from(config.control.tick_hz)).ceil() as usize;
+    let mut recorder: VecDeque<TickRecord> = VecDeque::with_capacity(recorder_len.max(1));
+    let mut watch = Watch::default();
+    let mut sent_enable = false;
+    let mut sent_run = false;
+    let mut sent_park = false;
+    let mut signals_seen = 0u32;
+    let mut last: Option<TickRecord> = None;
+    let mut flight_files = Vec::new();
+    let mut reported = std::collections::BTreeSet::new();
+    while !control.is_finished() {
+        thread::sleep(Duration::from_millis(10));
+        while let Ok(rec) = telemetry_rx.pop() {
+            if recorder.len() == recorder_len.max(1) {
+                recorder.pop_front();
+            }
+            recorder.push_back(rec);
+            watch.compute_ns.push(rec.compute_ns);
+            if let Some(t) = rec.transition {
+                eprintln!("hvla run: {:8.3} s  {t}", started.elapsed().as_secs_f64());
+                if t.from == State::Enabling && t.to == State::Disabled {
+                    watch.enable_refused = Some(t);
+                }
+                watch.last_transition = Some(t);
+            }
+            if rec.state == State::Running {
+                watch.was_running = true;
+            }
+            if rec.write_flight_recorder
+                && let Ok(path) = write_flight_recorder(&config.telemetry.flight_recorder_dir, &recorder)
+            {
+                flight_files.push(path);
+            }
+            watch.state = Some(rec.state);
+            last = Some(rec);
+        }
+        let push = |tx: &mut rtrb::Producer<LoopCommand>, cmd| {
+            let _ = tx.push(LoopCommand::Operator(cmd));
+        };
+        let n = signals.load(Ordering::Acquire);
+        if n > signals_seen {
+            signals_seen = n;
+            eprintln!("hvla run: signal: shutting down (park, disable); again to stop where the arms are");
+            push(&mut inbox_tx, OperatorCommand::Signal);
+            sent_park = true;
+        }
+        match watch.state {
+            Some(State::Disabled) if !sent_enable && !sent_park => {
+                push(&mut inbox_tx, OperatorCommand::Start);
+                sent_enable = true;
+            }
+            Some(State::Disabled) if watch.enable_refused.is_some() && !sent_park => {
+                push(&mut inbox_tx, OperatorCommand::Signal);
+                sent_park = true;
+            }
+            Some(State::Holding) if !sent_run && !sent_park => {
+                push(&mut inbox_tx, OperatorCommand::Start);
+                sent_run = true;
+            }
+            Some(State::Holding) if sent_run && watch.was_running && !sent_park => {
+                // The policy stopped (starvation, a latched stop): the demo cannot go on; park.
+                push(&mut inbox_tx, OperatorCommand::Park);
+                sent_park = true;
+            }
+            Some(State::Faulted | State::EmergencyStopped) if !sent_park => {
+                // The supervisor keeps the arms holding (or sends nothing after an e-stop); this run ends with
+                // exit 3 and the flight recorder. An operator resets with `hvla ctl` (the operator API's issue).
+                push(&mut inbox_tx, OperatorCommand::Signal);
+                sent_park = true;
+            }
+            Some(State::Running) if !sent_park && demo_done.load(Ordering::Acquire) => {
+                eprintln!("hvla run: the demo script is done; parking");
+                push(&mut inbox_tx, OperatorCommand::Park);
+                sent_park = true;
+            }
+            _ => {}
+        }
+        if !sent_park && args.duration_s.is_some_and(|d| started.elapsed().as_secs_f64() >= d) {
+            eprintln!("hvla run: --duration-s reached; parking");
+            push(&mut inbox_tx, OperatorCommand::Park);
+            sent_park = true;
+        }
+        // The runner's failures, each reason once with its message (the summary counts them all).
+        while let Ok(event) = parts.handle.events().try_recv() {
+            if let Err(e) = &event.outcome
+                && reported.insert(e.reason())
+            {
+                eprintln!("hvla run: policy: {e}");
+            }
+        }
+        if Instant::now() >= next_status {
+            next_status += status_every;
+            if let Some(rec) = &last {
+                let stats = parts.handle.stats();
+                eprintln!(
+                    "hvla run: {:8.3} s  {:<16} σ {:.2}  chunks {}  latency p95 {}",
+                    started.elapsed().as_secs_f64(),
+                    rec.state.to_string(),
+                    rec.sigma,
+                    stats.chunks_handed_off,
+                    stats.latency_p95_ns.map_or("-".to_string(), |ns| format!("{:.1} ms", ns as f64 * 1e-6)),
+                );
+            }
+        }
+    }
+    let outcome = control.join().map_err(|_| "the control thread panicked; the arms hold their last target")?;
+    camera_stop.store(true, Ordering::Release);
+    let runner_stats = parts.handle.shutdown();
+    if let Some(t) = camera_thread {
+        let _ = t.join();
+    }
+    drop(world);
+    let (end, counters, rt_ok) = outcome?;
+    watch.max_ticks_seen = end.ticks;
+    let _ = std::io::stdout().flush();
+
+    // The closing summary.
+    watch.compute_ns.sort_unstable();
+    let pct = |p: f64| -> f64 {
+        if watch.compute_ns.is_empty() {
+            return 0.0;
+        }
+        let i = ((p * watch.compute_ns.len() as f64).ceil() as usize).clamp(1, watch.compute_ns.len()) - 1;
+        watch.compute_ns[i] as f64 * 1e-3
+    };
+    eprintln!("hvla run: summary");
+    eprintln!(
+        "  ticks {} ({:.1} s), deadline misses {}, real-time {}",
+        end.ticks,
+        end.ticks as f64 / f64::from(config.control.tick_hz),
+        counters.deadline_misses,
+        if rt_ok { "yes" } else { "no (non-RT jitter)" }
+    );
+    eprintln!("  tick compute p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs", pct(0.5), pct(0.99), pct(1.0));
+    eprintln!(
+        "  chunks received {}, rejected {}, inference requests {}, starved ticks {}",
+        counters.chunks_received, counters.chunks_rejected, counters.inference_requests, counters.starved_ticks
+    );
+    eprintln!(
+        "  projected ticks {}, accel-relaxed {}, jerk-relaxed {}, projection failures {}, sanity rejects {}",
+        counters.projected_ticks,
+        counters.accel_relaxed_ticks,
+        counters.jerk_relaxed_ticks,
+        counters.projection_failures,
+        counters.sanity_rejects
+    );
+    eprintln!(
+        "  policy latency p50 {}, p95 {}; runner errors {:?}",
+        runner_stats.latency_p50_ns.map_or("-".into(), |ns| format!("{:.1} ms", ns as f64 * 1e-6)),
+        runner_stats.latency_p95_ns.map_or("-".into(), |ns| format!("{:.1} ms", ns as f64 * 1e-6)),
+        runner_stats.errors
+    );
+    let prep = preparer_handle.counters();
+    eprintln!(
+        "  IK: chunks {}, prepared {}, near-singular chunks {}",
+        prep.ik.chunks,
+        prep.ik.prepared,
+        prep.near_singular_chunks()
+    );
+    for path in &flight_files {
+        eprintln!("  flight recorder written: {}", path.display());
+    }
+    if let Some(t) = watch.enable_refused {
+        eprintln!("hvla run: the arms were not enabled: {t}");
+        return Ok(ExitCode::from(1));
+    }
+    match end.exit {
+        Some(exit) => {
+            eprintln!("hvla run: {exit}");
+            if exit.arms_still_powered() {
+                eprintln!("hvla run: arms are still powered");
+            }
+            Ok(ExitCode::from(exit.code))
+        }
+        None => Ok(ExitCode::from(3)),
+    }
+}
+
+/// Writes the last seconds of ticks as JSON lines; returns the file's path.
+fn write_flight_recorder(dir: &std::path::Path, records: &VecDeque<TickRecord>) -> std::io::Result<PathBuf> {
+    std::fs::create_dir_all(dir)?;
+    let t = records.back().map_or(0, |r| r.t_ns);
+    let path = dir.join(format!("flight-{t}.jsonl"));
+    let mut out = std::io::BufWriter::new(std::fs::File::create(&path)?);
+    for r in records {
+        let line = serde_json::json!({
+            "t_s": MonoTime::from_nanos(r.t_ns).as_secs_f64(),
+            "state": r.state.to_string(),
+            "motion": format!("{:?}", r.motion),
+            "q_ref_rad": r.q_ref_rad,
+            "q_cmd_rad": r.q_cmd_rad,
+            "qd_cmd_rad_s": r.qd_cmd_rad_s,
+            "q_meas_rad": r.q_meas_rad,
+            "gripper_stroke_cmd_m": r.gripper_stroke_cmd_m,
+            "sigma": r.sigma,
+            "projected": r.flags.projected,
+            "projection_failed": r.flags.projection_failed,
+            "sanity_rejected": r.flags.sanity_rejected,
+            "first_active_row": r.first_active_row.map(|row| row.to_string()),
+            "chunk_rejection": r.chunk_rejection,
+            "transition": r.transition.map(|t| t.to_string()),
+            "compute_us": r.compute_ns as f64 * 1e-3,
+        });
+        writeln!(out, "{line}")?;
+    }
+    out.flush()?;
+    Ok(path)
+}

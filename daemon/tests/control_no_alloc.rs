@@ -1,0 +1,144 @@
+//! The control loop allocates nothing per tick: thousands of ticks of the full loop (enable, hold, chunks with
+//! switches and blends, projected ticks, a protective stop, parking, disable) under a counting allocator. clarabel's
+//! own allocations inside the projection are attributed by its thread-local flag and must stay ≤ 1 per solve.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use hvla_daemon::config::Config;
+use hvla_daemon::control::JOINTS;
+use hvla_daemon::control::sim::{SimRig, joint_chunk};
+use hvla_drivers::time::MonoTime;
+use hvla_hil_mock::faults::FaultSchedule;
+use hvla_hil_mock::world::WorldConfig;
+use hvla_safety::projection::inside_solver;
+use hvla_safety::supervisor::{OperatorCommand, State};
+
+thread_local! {
+    static OURS: Cell<usize> = const { Cell::new(0) };
+    static SOLVER: Cell<usize> = const { Cell::new(0) };
+}
+
+struct CountingAllocator;
+
+// SAFETY: every method forwards to the system allocator unchanged; counting touches only const-initialized
+// thread-local Cells (and clarabel's flag, also one), which neither allocate nor re-enter the allocator.
+unsafe impl GlobalAlloc for CountingAllocator {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        count();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: `ptr` came from `System.alloc` with this layout.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        count();
+        // SAFETY: `ptr`/`layout` describe a live System allocation.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+fn count() {
+    let cell = if inside_solver() { &SOLVER } else { &OURS };
+    let _ = cell.try_with(|n| n.set(n.get() + 1));
+}
+
+#[global_allocator]
+static GLOBAL: CountingAllocator = CountingAllocator;
+
+fn counts() -> (usize, usize) {
+    (OURS.with(Cell::get), SOLVER.with(Cell::get))
+}
+
+#[test]
+fn thousands_of_ticks_of_the_full_loop_allocate_nothing_of_ours() {
+    let config = Config::default_in_process();
+    let mut world = WorldConfig::default();
+    // A stretched pose so fast J1 motion meets the TCP cap (projected ticks, clarabel solves).
+    let reach = [0.0, 1.6, -0.6, 0.0, 0.0, 0.0];
+    world.left.initial_q_rad = reach;
+    world.right.initial_q_rad = reach;
+    let mut rig = SimRig::new(&config, world, FaultSchedule::default()).expect("rig");
+    let period = rig.period_ns();
+    let mut deadline = rig.now_ns();
+    let mut ours = 0usize;
+    let mut solver = 0usize;
+    let mut solves = 0usize;
+    let mut ticks = 0usize;
+    let mut max_ours_tick = (0usize, 0usize);
+    let mut tick = |rig: &mut SimRig, op: Option<OperatorCommand>| {
+        deadline += period;
+        let now = hvla_drivers::time::MonoTime::from_nanos(deadline);
+        use hvla_daemon::control::pacer::Pacer;
+        let now = rig.pacer.wait_until(now);
+        let (o0, s0) = counts();
+        let rec = *rig.ctl.tick(now, op, false);
+        let (o1, s1) = counts();
+        ours += o1 - o0;
+        solver += s1 - s0;
+        solves += usize::from(rig.ctl.projection().solver.solves) * usize::from(rec.flags.projected);
+        ticks += 1;
+        if o1 - o0 > 0 && max_ours_tick.1 == 0 {
+            max_ours_tick = (ticks, o1 - o0);
+        }
+        rec
+    };
+    let _ = MonoTime::ZERO;
+    tick(&mut rig, Some(OperatorCommand::Start));
+    for _ in 0..1500 {
+        if tick(&mut rig, None).state == State::Holding {
+            break;
+        }
+    }
+    assert_eq!(rig.ctl.state(), State::Holding);
+    tick(&mut rig, Some(OperatorCommand::Start));
+    assert_eq!(rig.ctl.state(), State::Running);
+    // Chunks: a slow one, then fast overlapping ones that meet the TCP cap, a switch every 0.3 s.
+    let hold = *rig.ctl.q_sent_rad();
+    for n in 0..8u64 {
+        let t_obs = rig.now_ns() - 20_000_000;
+        let speed = if n < 2 { 0.2 } else { 1.4 };
+        let t0 = t_obs as f64 * 1e-9;
+        let base = *rig.ctl.q_sent_rad();
+        let chunk = joint_chunk(t_obs, 30.0, if n % 2 == 0 { 1.0 } else { 0.0 }, move |t| {
+            let mut q: [f64; JOINTS] = base;
+            let s = (t - t0).max(0.0);
+            q[0] += speed * s * if n % 4 < 2 { 1.0 } else { -1.0 };
+            q[6] -= speed * s * if n % 4 < 2 { 1.0 } else { -1.0 };
+            q
+        });
+        rig.publish(&chunk);
+        for _ in 0..60 {
+            tick(&mut rig, None);
+        }
+    }
+    let _ = hold;
+    // An operator stop (protective stop → Holding), start again, then park and disable.
+    tick(&mut rig, Some(OperatorCommand::Stop));
+    for _ in 0..400 {
+        tick(&mut rig, None);
+    }
+    tick(&mut rig, Some(OperatorCommand::Park));
+    for _ in 0..3000 {
+        let rec = tick(&mut rig, None);
+        if rec.state == State::Disabled && rig.ctl.supervisor_output().exit.is_some() {
+            break;
+        }
+    }
+    for _ in 0..20 {
+        tick(&mut rig, None);
+    }
+    assert!(ticks > 2000, "only {ticks} ticks");
+    assert!(rig.ctl.counters().projected_ticks > 0, "no projected tick: clarabel never ran");
+    assert!(rig.ctl.counters().chunks_received >= 8);
+    assert_eq!(ours, 0, "hvla code allocated {ours} times over {ticks} ticks (first at tick {:?})", max_ours_tick);
+    assert!(solver <= solves, "clarabel allocated {solver} times in {solves} solves");
+    eprintln!(
+        "{ticks} ticks: 0 allocations of ours; clarabel {solver} in {solves} solves; state {:?}",
+        rig.ctl.state()
+    );
+}

@@ -1,0 +1,43 @@
+//! `hvla run` end to end, the README's main job: no CONFIG = in-process simulated arms and the demo policy; it
+//! enables from the rest pose, runs the demo script once, parks, disables and exits 0.
+
+use std::process::Command;
+
+#[test]
+fn hvla_run_without_a_config_runs_the_demo_parks_and_exits_0() {
+    // --no-rt: the test machine may not grant SCHED_FIFO (without it the in-process run warns and goes on anyway).
+    let out = Command::new(env!("CARGO_BIN_EXE_hvla"))
+        .args(["run", "--no-rt"])
+        .current_dir(std::env::temp_dir())
+        .output()
+        .expect("hvla runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "stderr:\n{stderr}");
+    for expected in [
+        "Disabled → Enabling",
+        "Enabling → Holding",
+        "Holding → Running",
+        "demo: left Done, right Done",
+        "Parking → Disabled (none, parked)",
+        "hvla run: summary",
+        "exit 0: arms parked and disabled",
+    ] {
+        assert!(stderr.contains(expected), "missing {expected:?} in:\n{stderr}");
+    }
+    assert!(!stderr.contains("Faulted"), "{stderr}");
+    // Nothing on stdout: everything the operator reads is on stderr.
+    assert!(out.stdout.is_empty(), "{}", String::from_utf8_lossy(&out.stdout));
+}
+
+#[test]
+fn a_bad_config_is_refused_with_the_key_named() {
+    let dir = std::env::temp_dir().join(format!("hvla-run-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let path = dir.join("bad.toml");
+    std::fs::write(&path, "[control]\ntick_hz = 200\nwobble = 1\n").expect("write");
+    let out = Command::new(env!("CARGO_BIN_EXE_hvla")).args(["run", "--no-rt"]).arg(&path).output().expect("hvla runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("wobble"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
