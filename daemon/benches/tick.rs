@@ -51,7 +51,7 @@ fn main() {
     }
     let config = Config::default_in_process();
     let mut world = WorldConfig::default();
-    let reach = [0.0, 1.2, -0.8, 0.0, 0.3, 0.0];
+    let reach = [0.0, 1.6, -0.6, 0.0, 0.0, 0.0];
     world.left.initial_q_rad = reach;
     world.right.initial_q_rad = reach;
     let mut rig = SimRig::new(&config, world, FaultSchedule::default()).expect("the simulated rig starts");
@@ -64,11 +64,13 @@ fn main() {
     let mut handoff_ticks = Vec::new();
     let mut n = 0u64;
     while all.us.len() < ticks_wanted {
-        // A new chunk every 0.25 s: slow sweeps and fast ones that meet the TCP speed cap (projected ticks).
+        // A new chunk every 0.25 s.
         let t_obs = rig.now_ns() - 20_000_000;
         let base = *rig.ctl.q_sent_rad();
-        let speed = if n % 3 == 2 { 1.3 } else { 0.3 };
-        let sign = if n.is_multiple_of(2) { 1.0 } else { -1.0 };
+        // Groups of four chunks (1 s): slow, then fast enough that the TCP speed cap binds; the direction flips
+        // every two groups so J1 stays inside its limits.
+        let speed = if (n / 4) % 2 == 1 { 1.4 } else { 0.3 };
+        let sign = if (n / 8).is_multiple_of(2) { 1.0 } else { -1.0 };
         let t0 = t_obs as f64 * 1e-9;
         let chunk = joint_chunk(t_obs, 30.0, 1.0, move |t| {
             let mut q: [f64; JOINTS] = base;
