@@ -277,3 +277,21 @@ fn a_projection_episode_pauses_and_resumes_the_chunk_clock_without_running_past_
     assert!(overshoot <= 1e-6, "a joint ran {overshoot} rad past the frozen reference");
     assert!(matches!(rig.ctl.record().motion, Motion::Track | Motion::Stop));
 }
+
+#[test]
+fn the_same_run_in_simulated_time_gives_bit_identical_commands() {
+    let run = || {
+        let mut rig = running_rig();
+        let hold = *rig.ctl.q_sent_rad();
+        let t_a = rig.now_ns() - 30_000_000;
+        rig.publish(&joint_chunk(t_a, ACTION_HZ, 0.0, sweep(hold, t_a as f64 * 1e-9, 0.5, 0.2)));
+        (0..300).map(|_| rig.tick(None).q_cmd_rad).collect::<Vec<_>>()
+    };
+    let (a, b) = (run(), run());
+    assert_eq!(a.len(), b.len());
+    let moved = (a[299][0] - a[0][0]).abs();
+    assert!(moved > 0.1, "the chunk should have moved J1 ({moved} rad)");
+    for (k, (x, y)) in a.iter().zip(&b).enumerate() {
+        assert!(x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits()), "tick {k} differs: {x:?} vs {y:?}");
+    }
+}

@@ -41,3 +41,35 @@ fn a_bad_config_is_refused_with_the_key_named() {
     assert!(stderr.contains("wobble"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn ctrl_c_parks_and_exits_0_the_same_way() {
+    use std::io::{BufRead, BufReader};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_hvla"))
+        .args(["run", "--no-rt"])
+        .current_dir(std::env::temp_dir())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("hvla runs");
+    let stderr = child.stderr.take().expect("stderr");
+    let mut lines = Vec::new();
+    let mut signalled = false;
+    for line in BufReader::new(stderr).lines() {
+        let line = line.expect("utf-8 stderr");
+        // Once the policy runs, interrupt it as an operator would.
+        if !signalled && line.contains("Holding → Running") {
+            // SAFETY: kill(2) with a valid pid of our own child and SIGINT; no memory is involved.
+            let rc = unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
+            assert_eq!(rc, 0);
+            signalled = true;
+        }
+        lines.push(line);
+    }
+    let status = child.wait().expect("hvla exits");
+    let text = lines.join("\n");
+    assert!(signalled, "never reached Running:\n{text}");
+    assert_eq!(status.code(), Some(0), "{text}");
+    assert!(text.contains("signal: shutting down"), "{text}");
+    assert!(text.contains("Parking → Disabled (none, parked)"), "{text}");
+    assert!(!text.contains("demo: left Done, right Done"), "the demo should have been cut short:\n{text}");
+}
