@@ -314,6 +314,9 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
     };
     let mut ctl = startup::build(&lc, arms, &facts, model, gates, links).map_err(|e| e.to_string())?;
     startup::seed_from_feedback(&mut ctl);
+    for line in preflight(config, args, &ctl, &facts, &store) {
+        eprintln!("{line}");
+    }
     if let Some(s) = args.speed_scale {
         ctl.set_speed_scale(s).map_err(|e| e.to_string())?;
     }
@@ -528,6 +531,85 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
         }
         None => Ok(ExitCode::from(3)),
     }
+}
+
+/// The pre-flight list printed before enabling (SPEC §6 / issue 12): firmware, limits, calibration, cameras, buses,
+/// the commissioning profile, real time.
+fn preflight(
+    config: &Config,
+    args: &RunArgs,
+    ctl: &crate::control::ControlLoop,
+    facts: &[startup::ArmFacts; 2],
+    store: &FrameStore,
+) -> Vec<String> {
+    let mut out = vec!["hvla run: pre-flight".to_string()];
+    let names = ["left", "right"];
+    out.push(format!(
+        "  firmware: left {}, right {} (zero variant {:?})",
+        facts[0].results.firmware, facts[1].results.firmware, facts[0].zero_variant
+    ));
+    for (i, f) in facts.iter().enumerate() {
+        let limits: Vec<String> =
+            f.hard_limits.iter().enumerate().map(|(j, (lo, hi))| format!("J{} [{lo:+.3}, {hi:+.3}]", j + 1)).collect();
+        out.push(format!("  limits {} (asset ∩ firmware, rad): {}", names[i], limits.join(" ")));
+    }
+    let calibration = match &args.config {
+        None => "the compiled-in simulated workcell (hil_mock's)".to_string(),
+        Some(path) => {
+            let file = path.parent().unwrap_or(std::path::Path::new(".")).join("calibration.toml");
+            match std::fs::metadata(&file).and_then(|m| m.modified()) {
+                Ok(t) => {
+                    let days = t.elapsed().map_or(0.0, |d| d.as_secs_f64() / 86_400.0);
+                    format!("{} written {days:.1} days ago", file.display())
+                }
+                Err(_) => "inline in the config (no calibration.toml beside it)".to_string(),
+            }
+        }
+    };
+    out.push(format!("  calibration: {calibration}"));
+    // The camera thread started before this: wait briefly for its first frame.
+    let waited = Instant::now();
+    while store.latest(CameraId::High).is_none() && waited.elapsed() < Duration::from_secs(2) {
+        thread::sleep(Duration::from_millis(10));
+    }
+    out.push(match store.latest(CameraId::High) {
+        Some(f) => format!(
+            "  cameras: cam_high {}×{} delivering (first frame after {} ms); wrist cameras not connected (masked)",
+            f.width_px(),
+            f.height_px(),
+            waited.elapsed().as_millis()
+        ),
+        None => "  cameras: cam_high has delivered no frame in 2 s (the policy will report camera_lost)".to_string(),
+    });
+    for i in 0..2 {
+        let io = ctl.arm_io(i);
+        let c = io.bus.counters();
+        out.push(format!(
+            "  bus {}: {} {}, rx {} frames, {} malformed, tx dropped {}",
+            names[i],
+            io.bus.name(),
+            io.bus.state().name(),
+            c.rx_frames,
+            c.rx_malformed,
+            c.tx_dropped
+        ));
+    }
+    let notes = ctl.supervisor_preflight_notes();
+    if notes.is_empty() {
+        out.push("  commissioning profile: present".to_string());
+    }
+    for n in notes {
+        out.push(format!("  note: {n}"));
+    }
+    out.push(format!(
+        "  real time: {}",
+        if config.control.realtime && !args.no_rt {
+            format!("SCHED_FIFO priority {}, mlockall", config.control.rt_priority)
+        } else {
+            "off (--no-rt or control.realtime = false): jitter is non-RT".to_string()
+        }
+    ));
+    out
 }
 
 /// Writes the last seconds of ticks as JSON lines; returns the file's path.

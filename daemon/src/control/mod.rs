@@ -262,6 +262,11 @@ impl ControlLoop {
         self.supervisor.output()
     }
 
+    /// What the pre-flight list must say about the supervisor's checks.
+    pub fn supervisor_preflight_notes(&self) -> &'static [hvla_safety::supervisor::PreflightNote] {
+        self.supervisor.preflight_notes()
+    }
+
     /// The pair's state.
     pub fn state(&self) -> State {
         self.supervisor.state()
