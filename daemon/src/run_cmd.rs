@@ -57,6 +57,10 @@ pub struct RunArgs {
     /// The speed override 0.1–1.0 (the chunk clock's rate) for first runs.
     #[arg(long, value_name = "SCALE")]
     pub speed_scale: Option<f64>,
+    /// Enable and hold without starting the policy (until --duration-s or Ctrl-C, then park): for checking an
+    /// installation, and for measuring the loop's jitter.
+    #[arg(long)]
+    pub hold_only: bool,
 }
 
 /// The daemon's clock for the policy runner (the same CLOCK_MONOTONIC as `MonoTime`).
@@ -217,6 +221,7 @@ struct Watch {
     enable_refused: Option<Transition>,
     was_running: bool,
     compute_ns: Vec<u64>,
+    wake_late_ns: Vec<u64>,
     max_ticks_seen: u64,
 }
 
@@ -373,6 +378,7 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
             }
             recorder.push_back(rec);
             watch.compute_ns.push(rec.compute_ns);
+            watch.wake_late_ns.push(rec.wake_late_ns);
             if let Some(t) = rec.transition {
                 eprintln!("hvla run: {:8.3} s  {t}", started.elapsed().as_secs_f64());
                 if t.from == State::Enabling && t.to == State::Disabled {
@@ -410,7 +416,7 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
                 push(&mut inbox_tx, OperatorCommand::Signal);
                 sent_park = true;
             }
-            Some(State::Holding) if !sent_run && !sent_park => {
+            Some(State::Holding) if !sent_run && !sent_park && !args.hold_only => {
                 push(&mut inbox_tx, OperatorCommand::Start);
                 sent_run = true;
             }
@@ -473,13 +479,16 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
 
     // The closing summary.
     watch.compute_ns.sort_unstable();
-    let pct = |p: f64| -> f64 {
-        if watch.compute_ns.is_empty() {
+    watch.wake_late_ns.sort_unstable();
+    let pct_of = |v: &[u64], p: f64| -> f64 {
+        if v.is_empty() {
             return 0.0;
         }
-        let i = ((p * watch.compute_ns.len() as f64).ceil() as usize).clamp(1, watch.compute_ns.len()) - 1;
-        watch.compute_ns[i] as f64 * 1e-3
+        let i = ((p * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
+        v[i] as f64 * 1e-3
     };
+    let pct = |p: f64| pct_of(&watch.compute_ns, p);
+    let late = |p: f64| pct_of(&watch.wake_late_ns, p);
     eprintln!("hvla run: summary");
     eprintln!(
         "  ticks {} ({:.1} s), deadline misses {}, real-time {}",
@@ -489,6 +498,14 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
         if rt_ok { "yes" } else { "no (non-RT jitter)" }
     );
     eprintln!("  tick compute p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs", pct(0.5), pct(0.99), pct(1.0));
+    eprintln!(
+        "  wake-up after the deadline (period jitter) p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs, max {:.0} µs; kernel {}",
+        late(0.5),
+        late(0.99),
+        late(0.999),
+        late(1.0),
+        kernel_release()
+    );
     eprintln!(
         "  chunks received {}, rejected {}, inference requests {}, starved ticks {}",
         counters.chunks_received, counters.chunks_rejected, counters.inference_requests, counters.starved_ticks
@@ -610,6 +627,13 @@ fn preflight(
         }
     ));
     out
+}
+
+/// `uname -r` and whether the kernel is PREEMPT_RT, for the jitter line.
+fn kernel_release() -> String {
+    let release = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
+    let rt = std::fs::read_to_string("/sys/kernel/realtime").is_ok_and(|s| s.trim() == "1");
+    format!("{}{}", release.trim(), if rt { " (PREEMPT_RT)" } else { " (not PREEMPT_RT)" })
 }
 
 /// Writes the last seconds of ticks as JSON lines; returns the file's path.

@@ -58,6 +58,7 @@ pub fn run_ticks(
         ctl.tick(now, operator, missed);
         let done_ns = pacer.now().as_nanos();
         ctl.record.compute_ns = done_ns.saturating_sub(now.as_nanos());
+        ctl.record.wake_late_ns = now.as_nanos().saturating_sub(deadline.as_nanos());
         ctl.publish_record();
         ticks += 1;
         // The next deadline; a tick that ended past it is a deadline miss, and the grid skips ahead rather than

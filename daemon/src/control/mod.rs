@@ -160,6 +160,8 @@ pub struct TickRecord {
     pub write_flight_recorder: bool,
     /// Wall or simulated time the tick's computation took, ns (filled by the pacer's caller).
     pub compute_ns: u64,
+    /// How late the tick woke after its deadline (the loop's period jitter), ns (filled by the pacer's caller).
+    pub wake_late_ns: u64,
 }
 
 /// Running totals (read by the status line and the closing summary).
@@ -423,6 +425,7 @@ impl ControlLoop {
             transition: out.transition,
             write_flight_recorder: out.write_flight_recorder,
             compute_ns: 0,
+            wake_late_ns: 0,
         };
         &self.record
     }

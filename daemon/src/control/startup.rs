@@ -369,6 +369,7 @@ pub fn build(
             transition: None,
             write_flight_recorder: false,
             compute_ns: 0,
+            wake_late_ns: 0,
         },
         counters: LoopCounters::default(),
     })
