@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 use hvla_drivers::protocol::{FirmwareProfile, FirmwareVersion};
 
-use crate::{can_dump, can_tool, check_cmd, mock_cmd, run_cmd};
+use crate::{can_dump, can_tool, check_cmd, ctl_cmd, mock_cmd, run_cmd};
 
 /// hvla: the on-robot runtime for the H-VLA policy on AgileX PiPER arms.
 #[derive(Debug, Parser)]
@@ -40,6 +40,13 @@ pub enum Command {
     /// resolved config as TOML on stdout, exit 0; on a problem prints each as `key = value is not
     /// allowed: expected …` on stderr, exit 1.
     Check(check_cmd::CheckArgs),
+    /// Control a running `hvla run` through its operator socket: status, start, stop, estop, reset, confirm,
+    /// park, speed SCALE.
+    ///
+    /// Sends one request to $XDG_RUNTIME_DIR/hvla.sock (or --socket PATH) and prints the reply: status as pretty
+    /// JSON, a command's detail, on stdout. Exit 0: ok; 1: refused or failed (the reason on stderr); 2: no daemon
+    /// answers at the socket.
+    Ctl(ctl_cmd::CtlArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -109,5 +116,6 @@ pub fn run(cli: Cli) -> ExitCode {
         Command::Run(args) => run_cmd::run(&args),
         Command::Mock(args) => mock_cmd::run(&args),
         Command::Check(args) => check_cmd::run(&args),
+        Command::Ctl(args) => ctl_cmd::run(&args),
     }
 }
