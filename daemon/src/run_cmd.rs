@@ -34,6 +34,10 @@ use hvla_safety::kinematics::JointLimits;
 use hvla_safety::supervisor::{OperatorCommand, State, Transition};
 
 use crate::config::{BackendKind, Config};
+use crate::operator::{
+    ArmStatus, ArmsStatus, ExitStatus, LoopStatus, OperatorReply, OperatorRequest, OperatorServer, PendingRequest,
+    ProtectiveStopStatus, StatusSnapshot, take_requests,
+};
 use crate::control::arm_io::ArmIo;
 use crate::control::driver::{LoopCommand, RunEnd, run_ticks};
 use crate::control::pacer::WallPacer;
@@ -57,6 +61,9 @@ pub struct RunArgs {
     /// The speed override 0.1–1.0 (the chunk clock's rate) for first runs.
     #[arg(long, value_name = "SCALE")]
     pub speed_scale: Option<f64>,
+    /// The operator socket (default `$XDG_RUNTIME_DIR/hvla.sock`); `hvla ctl` talks to it.
+    #[arg(long, value_name = "PATH")]
+    pub socket: Option<PathBuf>,
     /// Enable and hold without starting the policy (until --duration-s or Ctrl-C, then park): for checking an
     /// installation, and for measuring the loop's jitter.
     #[arg(long)]
@@ -216,6 +223,10 @@ fn start_camera(
 /// Everything the status line and the summary need from the control thread's records.
 #[derive(Default)]
 struct Watch {
+    ticks: u64,
+    deadline_misses: u64,
+    chunks_received: u64,
+    chunks_rejected: u64,
     state: Option<State>,
     last_transition: Option<Transition>,
     enable_refused: Option<Transition>,
@@ -236,6 +247,7 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
     };
     let mut arms = [ArmIo::new(open(&config.buses.left)?, profile), ArmIo::new(open(&config.buses.right)?, profile)];
     let lc = LoopConfig::from_config(config);
+    let operator = bind_operator(args, in_process)?;
 
     // Start-up (allocation allowed): queries, models, limits.
     let results = startup::query_arms(&mut arms, &mut WallPacer, &lc).map_err(|e| e.to_string())?;
@@ -370,6 +382,10 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
     let mut last: Option<TickRecord> = None;
     let mut flight_files = Vec::new();
     let mut reported = std::collections::BTreeSet::new();
+    let mut in_flight: VecDeque<Option<PendingRequest>> = VecDeque::new();
+    let mut operator_active = false;
+    let mut speed_scale = args.speed_scale.unwrap_or(config.executor.speed_scale);
+    let period_ns = config.control.tick_period_ns();
     while !control.is_finished() {
         thread::sleep(Duration::from_millis(10));
         while let Ok(rec) = telemetry_rx.pop() {
@@ -389,6 +405,21 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
             if rec.state == State::Running {
                 watch.was_running = true;
             }
+            watch.ticks += 1;
+            watch.deadline_misses += u64::from(rec.wake_late_ns > period_ns);
+            watch.chunks_received += u64::from(rec.flags.chunk_accepted || rec.flags.chunk_rejected);
+            watch.chunks_rejected += u64::from(rec.flags.chunk_rejected);
+            if let Some(cmd) = rec.operator
+                && let Some(Some(pending)) = in_flight.pop_front()
+            {
+                let reply = match rec.command_refused {
+                    Some(refusal) => OperatorReply::Refused { reason: refusal.to_string() },
+                    None => OperatorReply::Accepted {
+                        detail: format!("{} accepted; the pair is {}", operator_command_name(cmd), rec.state),
+                    },
+                };
+                pending.answer(reply);
+            }
             if rec.write_flight_recorder
                 && let Ok(path) = write_flight_recorder(&config.telemetry.flight_recorder_dir, &recorder)
             {
@@ -397,50 +428,80 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
             watch.state = Some(rec.state);
             last = Some(rec);
         }
-        let push = |tx: &mut rtrb::Producer<LoopCommand>, cmd| {
-            let _ = tx.push(LoopCommand::Operator(cmd));
+        let push = |tx: &mut rtrb::Producer<LoopCommand>, flight: &mut VecDeque<Option<PendingRequest>>, cmd| {
+            if tx.push(LoopCommand::Operator(cmd)).is_ok() {
+                flight.push_back(None);
+            }
         };
+        // The operator API: status from the last record; commands into the inbox, answered once the tick that
+        // carried them says whether the supervisor took them.
+        if let Some((_, requests)) = &operator {
+            for pending in take_requests(requests) {
+                match pending.request {
+                    OperatorRequest::Status => {
+                        let snapshot = status_snapshot(last.as_ref(), &watch, started, speed_scale);
+                        pending.answer(OperatorReply::Status(snapshot));
+                    }
+                    OperatorRequest::Speed(s) => match inbox_tx.push(LoopCommand::Speed(s)) {
+                        Ok(()) => {
+                            speed_scale = s;
+                            pending.answer(OperatorReply::Accepted { detail: format!("speed scale {s}") });
+                        }
+                        Err(_) => pending.answer(OperatorReply::Refused { reason: INBOX_FULL.into() }),
+                    },
+                    OperatorRequest::Command(cmd) => match inbox_tx.push(LoopCommand::Operator(cmd)) {
+                        Ok(()) => {
+                            operator_active = true;
+                            in_flight.push_back(Some(pending));
+                        }
+                        Err(_) => pending.answer(OperatorReply::Refused { reason: INBOX_FULL.into() }),
+                    },
+                }
+            }
+        }
         let n = signals.load(Ordering::Acquire);
         if n > signals_seen {
             signals_seen = n;
             eprintln!("hvla run: signal: shutting down (park, disable); again to stop where the arms are");
-            push(&mut inbox_tx, OperatorCommand::Signal);
+            push(&mut inbox_tx, &mut in_flight, OperatorCommand::Signal);
             sent_park = true;
         }
         match watch.state {
+            // Once an operator has sent a command, the run script stands down: the operator drives.
+            _ if operator_active => {}
             Some(State::Disabled) if !sent_enable && !sent_park => {
-                push(&mut inbox_tx, OperatorCommand::Start);
+                push(&mut inbox_tx, &mut in_flight, OperatorCommand::Start);
                 sent_enable = true;
             }
             Some(State::Disabled) if watch.enable_refused.is_some() && !sent_park => {
-                push(&mut inbox_tx, OperatorCommand::Signal);
+                push(&mut inbox_tx, &mut in_flight, OperatorCommand::Signal);
                 sent_park = true;
             }
             Some(State::Holding) if !sent_run && !sent_park && !args.hold_only => {
-                push(&mut inbox_tx, OperatorCommand::Start);
+                push(&mut inbox_tx, &mut in_flight, OperatorCommand::Start);
                 sent_run = true;
             }
             Some(State::Holding) if sent_run && watch.was_running && !sent_park => {
                 // The policy stopped (starvation, a latched stop): the demo cannot go on; park.
-                push(&mut inbox_tx, OperatorCommand::Park);
+                push(&mut inbox_tx, &mut in_flight, OperatorCommand::Park);
                 sent_park = true;
             }
             Some(State::Faulted | State::EmergencyStopped) if !sent_park => {
                 // The supervisor keeps the arms holding (or sends nothing after an e-stop); this run ends with
                 // exit 3 and the flight recorder. An operator resets with `hvla ctl` (the operator API's issue).
-                push(&mut inbox_tx, OperatorCommand::Signal);
+                push(&mut inbox_tx, &mut in_flight, OperatorCommand::Signal);
                 sent_park = true;
             }
             Some(State::Running) if !sent_park && demo_done.load(Ordering::Acquire) => {
                 eprintln!("hvla run: the demo script is done; parking");
-                push(&mut inbox_tx, OperatorCommand::Park);
+                push(&mut inbox_tx, &mut in_flight, OperatorCommand::Park);
                 sent_park = true;
             }
             _ => {}
         }
         if !sent_park && args.duration_s.is_some_and(|d| started.elapsed().as_secs_f64() >= d) {
             eprintln!("hvla run: --duration-s reached; parking");
-            push(&mut inbox_tx, OperatorCommand::Park);
+            push(&mut inbox_tx, &mut in_flight, OperatorCommand::Park);
             sent_park = true;
         }
         // The runner's failures, each reason once with its message (the summary counts them all).
@@ -467,6 +528,8 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
         }
     }
     let outcome = control.join().map_err(|_| "the control thread panicked; the arms hold their last target")?;
+    drop(in_flight);
+    drop(operator);
     camera_stop.store(true, Ordering::Release);
     let runner_stats = parts.handle.shutdown();
     if let Some(t) = camera_thread {
@@ -548,6 +611,80 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
         }
         None => Ok(ExitCode::from(3)),
     }
+}
+
+const INBOX_FULL: &str = "the control loop's command inbox is full; retry in a moment";
+
+fn operator_command_name(cmd: OperatorCommand) -> &'static str {
+    crate::operator::command_name(cmd)
+}
+
+/// Binds the operator socket. Without it `hvla ctl` cannot reach the daemon: for simulated arms that is a
+/// warning, on real arms a reason not to start (no way to stop or reset but signals).
+fn bind_operator(
+    args: &RunArgs,
+    in_process: bool,
+) -> Result<Option<(OperatorServer, std::sync::mpsc::Receiver<PendingRequest>)>, String> {
+    let path = match &args.socket {
+        Some(p) => Ok(p.clone()),
+        None => crate::operator::default_socket_path(),
+    };
+    let bound = path.and_then(|p| OperatorServer::bind(&p));
+    match bound {
+        Ok((server, requests)) => {
+            eprintln!("hvla run: operator API on {} (`hvla ctl status`)", server.path().display());
+            Ok(Some((server, requests)))
+        }
+        Err(e) if in_process => {
+            eprintln!("hvla run: warning: operator API off: {e}");
+            Ok(None)
+        }
+        Err(e) => Err(format!("the operator API could not start: {e}")),
+    }
+}
+
+/// `hvla ctl status`'s answer from the last tick the main thread has seen.
+fn status_snapshot(last: Option<&TickRecord>, watch: &Watch, started: Instant, speed_scale: f64) -> StatusSnapshot {
+    let mut s = StatusSnapshot {
+        t_s: started.elapsed().as_secs_f64(),
+        speed_scale,
+        control_loop: LoopStatus {
+            ticks: watch.ticks,
+            deadline_misses: watch.deadline_misses,
+            tick_p99_us: recent_p99_us(&watch.compute_ns),
+        },
+        ..StatusSnapshot::default()
+    };
+    s.chunk.received = watch.chunks_received;
+    s.chunk.rejected = watch.chunks_rejected;
+    let Some(r) = last else {
+        s.state = "starting".into();
+        return s;
+    };
+    s.state = r.state.to_string();
+    let half = |q: &[f64; 12], i: usize| -> [f64; 6] { std::array::from_fn(|j| q[6 * i + j]) };
+    let age_ms = |i: usize| r.feedback_age_ns[i].map(|ns| ns as f64 * 1e-6);
+    s.arms = ArmsStatus {
+        left: ArmStatus::from_joints(&half(&r.q_cmd_rad, 0), &half(&r.q_meas_rad, 0), age_ms(0)),
+        right: ArmStatus::from_joints(&half(&r.q_cmd_rad, 1), &half(&r.q_meas_rad, 1), age_ms(1)),
+    };
+    s.chunk.age_ms = r.chunk_t_obs_ns.map(|t| r.t_ns.saturating_sub(t) as f64 * 1e-6);
+    s.protective_stop = r.protective_stop.as_ref().map(ProtectiveStopStatus::from);
+    s.awaiting_reset_confirmation = r.awaiting_reset_confirmation;
+    s.exit = r.exit.map(ExitStatus::from);
+    s
+}
+
+/// p99 of the last 2000 tick compute times, µs.
+fn recent_p99_us(compute_ns: &[u64]) -> Option<f64> {
+    let tail = &compute_ns[compute_ns.len().saturating_sub(2000)..];
+    if tail.is_empty() {
+        return None;
+    }
+    let mut v = tail.to_vec();
+    v.sort_unstable();
+    let i = ((0.99 * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
+    Some(v[i] as f64 * 1e-3)
 }
 
 /// The pre-flight list printed before enabling (SPEC §6 / issue 12): firmware, limits, calibration, cameras, buses,

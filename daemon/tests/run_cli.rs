@@ -73,3 +73,53 @@ fn ctrl_c_parks_and_exits_0_the_same_way() {
     assert!(text.contains("Parking → Disabled (none, parked)"), "{text}");
     assert!(!text.contains("demo: left Done, right Done"), "the demo should have been cut short:\n{text}");
 }
+
+#[test]
+fn hvla_ctl_drives_a_running_daemon_through_its_socket() {
+    use std::io::{BufRead, BufReader};
+    let dir = std::env::temp_dir().join(format!("hvla-run-ctl-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let socket = dir.join("hvla.sock");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_hvla"))
+        .args(["run", "--no-rt", "--hold-only", "--socket"])
+        .arg(&socket)
+        .current_dir(&dir)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("hvla runs");
+    let stderr = BufReader::new(child.stderr.take().expect("stderr"));
+    let mut lines = stderr.lines();
+    // Wait until it holds (the run script enables it; --hold-only keeps the policy off).
+    let mut seen = Vec::new();
+    for line in lines.by_ref() {
+        let line = line.expect("utf-8");
+        let holding = line.contains("Enabling → Holding");
+        seen.push(line);
+        if holding {
+            break;
+        }
+    }
+    assert!(seen.iter().any(|l| l.contains("operator API on")), "{seen:#?}");
+    let ctl = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_hvla")).arg("ctl").arg("--socket").arg(&socket).args(args).output().expect("ctl")
+    };
+    let status = ctl(&["status"]);
+    assert_eq!(status.status.code(), Some(0), "{}", String::from_utf8_lossy(&status.stderr));
+    let json: serde_json::Value = serde_json::from_slice(&status.stdout).expect("status is JSON");
+    assert_eq!(json["state"], "Holding");
+    assert!(json["arms"]["left"]["feedback_age_ms"].as_f64().is_some_and(|ms| ms < 50.0), "{json}");
+    // The supervisor's refusal comes back with its reason.
+    let reset = ctl(&["reset"]);
+    assert_eq!(reset.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&reset.stderr).contains("reset refused"), "{reset:?}");
+    assert_eq!(ctl(&["speed", "0.5"]).status.code(), Some(0));
+    let park = ctl(&["park"]);
+    assert_eq!(park.status.code(), Some(0), "{}", String::from_utf8_lossy(&park.stderr));
+    assert!(String::from_utf8_lossy(&park.stdout).contains("park accepted"));
+    let rest: Vec<String> = lines.map(|l| l.expect("utf-8")).collect();
+    let status = child.wait().expect("exit");
+    assert_eq!(status.code(), Some(0), "{rest:#?}");
+    assert!(rest.iter().any(|l| l.contains("Parking → Disabled")), "{rest:#?}");
+    assert!(!socket.exists(), "the socket file is removed at exit");
+    let _ = std::fs::remove_dir_all(&dir);
+}

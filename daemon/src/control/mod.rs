@@ -156,6 +156,19 @@ pub struct TickRecord {
     pub first_active_row: Option<hvla_safety::projection::RowReason>,
     /// The supervisor's state change this tick, if any.
     pub transition: Option<hvla_safety::supervisor::Transition>,
+    /// The operator command this tick carried to the supervisor, and its refusal if it was refused.
+    pub operator: Option<OperatorCommand>,
+    pub command_refused: Option<hvla_safety::supervisor::CommandRefusal>,
+    /// The protective stop running, if any (arm, reason, latched).
+    pub protective_stop: Option<hvla_safety::supervisor::ProtectiveStop>,
+    /// A `reset` in EmergencyStopped waits for `confirm`.
+    pub awaiting_reset_confirmation: bool,
+    /// How the process must end, once decided.
+    pub exit: Option<hvla_safety::supervisor::Exit>,
+    /// Age of each arm's assembled joint feedback at this tick, ns (`None`: none ever arrived).
+    pub feedback_age_ns: [Option<u64>; 2],
+    /// The capture time of the active chunk's observation, ns (its age is `t_ns` minus this).
+    pub chunk_t_obs_ns: Option<u64>,
     /// The supervisor asks for the flight recorder to be written (a fault, an e-stop, a thread panic).
     pub write_flight_recorder: bool,
     /// Wall or simulated time the tick's computation took, ns (filled by the pacer's caller).
@@ -423,6 +436,13 @@ impl ControlLoop {
             chunk_rejection: rejection,
             first_active_row: if flags.projected { self.projection.active.as_slice().first().copied() } else { None },
             transition: out.transition,
+            operator,
+            command_refused: out.command_refused,
+            protective_stop: out.protective_stop,
+            awaiting_reset_confirmation: out.awaiting_reset_confirmation,
+            exit: out.exit,
+            feedback_age_ns: [self.sup_input.arms[0].joint_feedback_age_ns, self.sup_input.arms[1].joint_feedback_age_ns],
+            chunk_t_obs_ns: self.executor.active().map(|a| a.t_obs_ns),
             write_flight_recorder: out.write_flight_recorder,
             compute_ns: 0,
             wake_late_ns: 0,
