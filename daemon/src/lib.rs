@@ -11,4 +11,5 @@ pub mod gate;
 pub mod mock_cmd;
 pub mod preparer;
 pub mod run_cmd;
+pub mod telemetry;
 pub mod trajectory;
