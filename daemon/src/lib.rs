@@ -13,4 +13,5 @@ pub mod mock_cmd;
 pub mod operator;
 pub mod preparer;
 pub mod run_cmd;
+pub mod telemetry;
 pub mod trajectory;
