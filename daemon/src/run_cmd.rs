@@ -20,7 +20,7 @@ use clap::Args;
 use hvla_drivers::bus::{self, Bus, MemNetwork};
 use hvla_drivers::camera::{Camera, CameraFrame as DriverFrame, CameraName};
 use hvla_drivers::protocol::FirmwareProfile;
-use hvla_drivers::time::{Clock, MonoTime, MonotonicClock};
+use hvla_drivers::time::{Clock, MonotonicClock};
 use hvla_hil_mock::camera::{SyntheticCamera, SyntheticSceneConfig};
 use hvla_hil_mock::faults::FaultSchedule;
 use hvla_hil_mock::world::World;
@@ -34,16 +34,17 @@ use hvla_safety::kinematics::JointLimits;
 use hvla_safety::supervisor::{OperatorCommand, State, Transition};
 
 use crate::config::{BackendKind, Config};
-use crate::operator::{
-    ArmStatus, ArmsStatus, ExitStatus, LoopStatus, OperatorReply, OperatorRequest, OperatorServer, PendingRequest,
-    ProtectiveStopStatus, StatusSnapshot, take_requests,
-};
 use crate::control::arm_io::ArmIo;
 use crate::control::driver::{LoopCommand, RunEnd, run_ticks};
 use crate::control::pacer::WallPacer;
 use crate::control::startup::{self, LoopConfig, LoopLinks};
 use crate::control::{LoopCounters, SharedFlags, TickRecord, rt};
+use crate::operator::{
+    ArmStatus, ArmsStatus, ExitStatus, LoopStatus, OperatorReply, OperatorRequest, OperatorServer, PendingRequest,
+    ProtectiveStopStatus, StatusSnapshot, take_requests,
+};
 use crate::preparer::IkChunkPreparer;
+use crate::telemetry::{MetricsServer, SharedSnapshot, Telemetry, TelemetrySettings, metrics_addr};
 
 /// `hvla run`.
 #[derive(Debug, Args)]
@@ -372,27 +373,39 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
     let started = Instant::now();
     let status_every = Duration::from_secs_f64(config.telemetry.status_interval_s.max(0.1));
     let mut next_status = started + status_every;
-    let recorder_len = (config.telemetry.flight_recorder_s * f64::from(config.control.tick_hz)).ceil() as usize;
-    let mut recorder: VecDeque<TickRecord> = VecDeque::with_capacity(recorder_len.max(1));
+    // Telemetry runs on this (non-real-time) thread: it ingests every record, keeps the histograms and counters,
+    // the flight recorder, and publishes a snapshot for the metrics endpoint.
+    let mut telemetry = Telemetry::new(TelemetrySettings {
+        raise_on_panic: Some(flags.clone()),
+        ..TelemetrySettings::from_config(&config.telemetry, config.control.tick_hz)
+    });
+    let snapshots = SharedSnapshot::new();
+    let metrics = match MetricsServer::bind(metrics_addr(config.telemetry.metrics_port), snapshots.clone()) {
+        Ok((server, addr)) => {
+            eprintln!("hvla run: metrics on http://{addr}/metrics");
+            Some(server)
+        }
+        Err(e) => {
+            eprintln!("hvla run: warning: metrics endpoint off: {e}");
+            None
+        }
+    };
+    let mut next_publish = Instant::now();
     let mut watch = Watch::default();
     let mut sent_enable = false;
     let mut sent_run = false;
     let mut sent_park = false;
     let mut signals_seen = 0u32;
     let mut last: Option<TickRecord> = None;
-    let mut flight_files = Vec::new();
     let mut reported = std::collections::BTreeSet::new();
     let mut in_flight: VecDeque<Option<PendingRequest>> = VecDeque::new();
     let mut operator_active = false;
     let mut speed_scale = args.speed_scale.unwrap_or(config.executor.speed_scale);
-    let period_ns = config.control.tick_period_ns();
     while !control.is_finished() {
         thread::sleep(Duration::from_millis(10));
         while let Ok(rec) = telemetry_rx.pop() {
-            if recorder.len() == recorder_len.max(1) {
-                recorder.pop_front();
-            }
-            recorder.push_back(rec);
+            telemetry.ingest(&rec);
+            telemetry.set_records_dropped(rec.telemetry_dropped);
             watch.compute_ns.push(rec.compute_ns);
             watch.wake_late_ns.push(rec.wake_late_ns);
             if let Some(t) = rec.transition {
@@ -406,7 +419,7 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
                 watch.was_running = true;
             }
             watch.ticks += 1;
-            watch.deadline_misses += u64::from(rec.wake_late_ns > period_ns);
+            watch.deadline_misses += u64::from(rec.deadline_missed);
             watch.chunks_received += u64::from(rec.flags.chunk_accepted || rec.flags.chunk_rejected);
             watch.chunks_rejected += u64::from(rec.flags.chunk_rejected);
             if let Some(cmd) = rec.operator
@@ -419,11 +432,6 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
                     },
                 };
                 pending.answer(reply);
-            }
-            if rec.write_flight_recorder
-                && let Ok(path) = write_flight_recorder(&config.telemetry.flight_recorder_dir, &recorder)
-            {
-                flight_files.push(path);
             }
             watch.state = Some(rec.state);
             last = Some(rec);
@@ -504,8 +512,16 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
             push(&mut inbox_tx, &mut in_flight, OperatorCommand::Park);
             sent_park = true;
         }
-        // The runner's failures, each reason once with its message (the summary counts them all).
+        if Instant::now() >= next_publish {
+            next_publish += Duration::from_millis(100);
+            snapshots.publish(telemetry.snapshot());
+        }
+        // The runner's failures, each reason once with its message (the summary counts them all); latencies to
+        // telemetry.
         while let Ok(event) = parts.handle.events().try_recv() {
+            if let Ok(handoff) = &event.outcome {
+                telemetry.observe_policy_latency_ns(handoff.latency_ns);
+            }
             if let Err(e) = &event.outcome
                 && reported.insert(e.reason())
             {
@@ -530,6 +546,11 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
     let outcome = control.join().map_err(|_| "the control thread panicked; the arms hold their last target")?;
     drop(in_flight);
     drop(operator);
+    telemetry.flush();
+    let final_snapshot = telemetry.snapshot();
+    snapshots.publish(final_snapshot.clone());
+    drop(metrics);
+    let flight_files = final_snapshot.flight_recordings.clone();
     camera_stop.store(true, Ordering::Release);
     let runner_stats = parts.handle.shutdown();
     if let Some(t) = camera_thread {
@@ -771,35 +792,4 @@ fn kernel_release() -> String {
     let release = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
     let rt = std::fs::read_to_string("/sys/kernel/realtime").is_ok_and(|s| s.trim() == "1");
     format!("{}{}", release.trim(), if rt { " (PREEMPT_RT)" } else { " (not PREEMPT_RT)" })
-}
-
-/// Writes the last seconds of ticks as JSON lines; returns the file's path.
-fn write_flight_recorder(dir: &std::path::Path, records: &VecDeque<TickRecord>) -> std::io::Result<PathBuf> {
-    std::fs::create_dir_all(dir)?;
-    let t = records.back().map_or(0, |r| r.t_ns);
-    let path = dir.join(format!("flight-{t}.jsonl"));
-    let mut out = std::io::BufWriter::new(std::fs::File::create(&path)?);
-    for r in records {
-        let line = serde_json::json!({
-            "t_s": MonoTime::from_nanos(r.t_ns).as_secs_f64(),
-            "state": r.state.to_string(),
-            "motion": format!("{:?}", r.motion),
-            "q_ref_rad": r.q_ref_rad,
-            "q_cmd_rad": r.q_cmd_rad,
-            "qd_cmd_rad_s": r.qd_cmd_rad_s,
-            "q_meas_rad": r.q_meas_rad,
-            "gripper_stroke_cmd_m": r.gripper_stroke_cmd_m,
-            "sigma": r.sigma,
-            "projected": r.flags.projected,
-            "projection_failed": r.flags.projection_failed,
-            "sanity_rejected": r.flags.sanity_rejected,
-            "first_active_row": r.first_active_row.map(|row| row.to_string()),
-            "chunk_rejection": r.chunk_rejection,
-            "transition": r.transition.map(|t| t.to_string()),
-            "compute_us": r.compute_ns as f64 * 1e-3,
-        });
-        writeln!(out, "{line}")?;
-    }
-    out.flush()?;
-    Ok(path)
 }

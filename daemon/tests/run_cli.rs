@@ -101,7 +101,13 @@ fn hvla_ctl_drives_a_running_daemon_through_its_socket() {
     }
     assert!(seen.iter().any(|l| l.contains("operator API on")), "{seen:#?}");
     let ctl = |args: &[&str]| {
-        Command::new(env!("CARGO_BIN_EXE_hvla")).arg("ctl").arg("--socket").arg(&socket).args(args).output().expect("ctl")
+        Command::new(env!("CARGO_BIN_EXE_hvla"))
+            .arg("ctl")
+            .arg("--socket")
+            .arg(&socket)
+            .args(args)
+            .output()
+            .expect("ctl")
     };
     let status = ctl(&["status"]);
     assert_eq!(status.status.code(), Some(0), "{}", String::from_utf8_lossy(&status.stderr));

@@ -75,6 +75,7 @@ fn tick(i: u64) -> TickRecord {
         transition: None,
         write_flight_recorder: false,
         compute_ns: 200_000,
+        ..TickRecord::EMPTY
     }
 }
 

@@ -175,6 +175,53 @@ pub struct TickRecord {
     pub compute_ns: u64,
     /// How late the tick woke after its deadline (the loop's period jitter), ns (filled by the pacer's caller).
     pub wake_late_ns: u64,
+    /// The previous tick overran its period (what the supervisor counts toward `deadline_miss_limit`).
+    pub deadline_missed: bool,
+    /// Records the telemetry ring has dropped so far (it was full).
+    pub telemetry_dropped: u64,
+}
+
+impl TickRecord {
+    /// A record of nothing: Disabled, sending nothing, all zeros (the value before the first tick).
+    pub const EMPTY: TickRecord = TickRecord {
+        t_ns: 0,
+        state: State::Disabled,
+        motion: Motion::Nothing,
+        reference_rad: [0.0; JOINTS],
+        q_ref_rad: [0.0; JOINTS],
+        q_cmd_rad: [0.0; JOINTS],
+        qd_cmd_rad_s: [0.0; JOINTS],
+        q_meas_rad: [0.0; JOINTS],
+        gripper_stroke_cmd_m: [0.0; 2],
+        sigma: 1.0,
+        flags: TickFlags {
+            projected: false,
+            projection_failed: false,
+            sanity_rejected: [false; 2],
+            accel_relaxed: false,
+            jerk_relaxed: false,
+            collision_rows_overflow: false,
+            starved: false,
+            chunk_rejected: false,
+            chunk_accepted: false,
+        },
+        switched_to: None,
+        chunk_rejection: None,
+        first_active_row: None,
+        transition: None,
+        operator: None,
+        command_refused: None,
+        protective_stop: None,
+        awaiting_reset_confirmation: false,
+        exit: None,
+        feedback_age_ns: [None, None],
+        chunk_t_obs_ns: None,
+        write_flight_recorder: false,
+        compute_ns: 0,
+        wake_late_ns: 0,
+        deadline_missed: false,
+        telemetry_dropped: 0,
+    };
 }
 
 /// Running totals (read by the status line and the closing summary).
@@ -441,11 +488,16 @@ impl ControlLoop {
             protective_stop: out.protective_stop,
             awaiting_reset_confirmation: out.awaiting_reset_confirmation,
             exit: out.exit,
-            feedback_age_ns: [self.sup_input.arms[0].joint_feedback_age_ns, self.sup_input.arms[1].joint_feedback_age_ns],
+            feedback_age_ns: [
+                self.sup_input.arms[0].joint_feedback_age_ns,
+                self.sup_input.arms[1].joint_feedback_age_ns,
+            ],
             chunk_t_obs_ns: self.executor.active().map(|a| a.t_obs_ns),
             write_flight_recorder: out.write_flight_recorder,
             compute_ns: 0,
             wake_late_ns: 0,
+            deadline_missed,
+            telemetry_dropped: self.counters.telemetry_dropped,
         };
         &self.record
     }

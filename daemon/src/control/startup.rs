@@ -21,8 +21,7 @@ use super::arm_io::ArmIo;
 use super::gripper::{GripperSettings, GripperState};
 use super::pacer::Pacer;
 use super::{
-    ArmGate, CANDIDATES, ControlLoop, InferenceRequests, JOINTS, LoopCounters, LoopSettings, SharedFlags, TickFlags,
-    TickRecord,
+    ArmGate, CANDIDATES, ControlLoop, InferenceRequests, JOINTS, LoopCounters, LoopSettings, SharedFlags, TickRecord,
 };
 use crate::executor::{Executor, ExecutorConfig};
 use crate::trajectory::{ArmTrajectory, RuckigConfig};
@@ -351,33 +350,7 @@ pub fn build(
         last_solver_failed: false,
         last_sanity_rejected: [false; 2],
         last_projected: false,
-        record: TickRecord {
-            t_ns: 0,
-            state: hvla_safety::supervisor::State::Disabled,
-            motion: Motion::Nothing,
-            reference_rad: [0.0; JOINTS],
-            q_ref_rad: [0.0; JOINTS],
-            q_cmd_rad: [0.0; JOINTS],
-            qd_cmd_rad_s: [0.0; JOINTS],
-            q_meas_rad: [0.0; JOINTS],
-            gripper_stroke_cmd_m: [0.0; 2],
-            sigma: 1.0,
-            flags: TickFlags::default(),
-            switched_to: None,
-            chunk_rejection: None,
-            first_active_row: None,
-            transition: None,
-            operator: None,
-            command_refused: None,
-            protective_stop: None,
-            awaiting_reset_confirmation: false,
-            exit: None,
-            feedback_age_ns: [None, None],
-            chunk_t_obs_ns: None,
-            write_flight_recorder: false,
-            compute_ns: 0,
-            wake_late_ns: 0,
-        },
+        record: TickRecord::EMPTY,
         counters: LoopCounters::default(),
     })
 }
