@@ -17,6 +17,7 @@ use std::thread;
 use std::time::{Duration, Instant};
 
 use clap::Args;
+use hdrhistogram::Histogram;
 use hvla_drivers::bus::{self, Bus, MemNetwork};
 use hvla_drivers::camera::{Camera, CameraFrame as DriverFrame, CameraName};
 use hvla_drivers::protocol::FirmwareProfile;
@@ -222,7 +223,6 @@ fn start_camera(
 }
 
 /// Everything the status line and the summary need from the control thread's records.
-#[derive(Default)]
 struct Watch {
     ticks: u64,
     deadline_misses: u64,
@@ -232,8 +232,9 @@ struct Watch {
     last_transition: Option<Transition>,
     enable_refused: Option<Transition>,
     was_running: bool,
-    compute_ns: Vec<u64>,
-    wake_late_ns: Vec<u64>,
+    /// Tick compute and wake-up lateness over the whole run, ns (fixed memory, 3 significant digits).
+    compute_ns: Histogram<u64>,
+    wake_late_ns: Histogram<u64>,
     max_ticks_seen: u64,
 }
 
@@ -391,7 +392,20 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
         }
     };
     let mut next_publish = Instant::now();
-    let mut watch = Watch::default();
+    let new_histogram = || Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("valid histogram bounds");
+    let mut watch = Watch {
+        ticks: 0,
+        deadline_misses: 0,
+        chunks_received: 0,
+        chunks_rejected: 0,
+        state: None,
+        last_transition: None,
+        enable_refused: None,
+        was_running: false,
+        compute_ns: new_histogram(),
+        wake_late_ns: new_histogram(),
+        max_ticks_seen: 0,
+    };
     let mut sent_enable = false;
     let mut sent_run = false;
     let mut sent_park = false;
@@ -406,8 +420,8 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
         while let Ok(rec) = telemetry_rx.pop() {
             telemetry.ingest(&rec);
             telemetry.set_records_dropped(rec.telemetry_dropped);
-            watch.compute_ns.push(rec.compute_ns);
-            watch.wake_late_ns.push(rec.wake_late_ns);
+            watch.compute_ns.saturating_record(rec.compute_ns.max(1));
+            watch.wake_late_ns.saturating_record(rec.wake_late_ns.max(1));
             if let Some(t) = rec.transition {
                 eprintln!("hvla run: {:8.3} s  {t}", started.elapsed().as_secs_f64());
                 if t.from == State::Enabling && t.to == State::Disabled {
@@ -532,13 +546,28 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
             next_status += status_every;
             if let Some(rec) = &last {
                 let stats = parts.handle.stats();
+                let track = |i: usize| {
+                    (0..6).map(|j| (rec.q_cmd_rad[6 * i + j] - rec.q_meas_rad[6 * i + j]).abs()).fold(0.0, f64::max)
+                };
+                let chunk_age = rec
+                    .chunk_t_obs_ns
+                    .map_or("-".to_string(), |t| format!("{:.0} ms", rec.t_ns.saturating_sub(t) as f64 * 1e-6));
+                // The key: why the arms are stopping, when they are.
+                let stop = rec.protective_stop.map_or(String::new(), |s| {
+                    format!("  STOP {} {}{}", s.arm, s.reason, if s.latched { " (latched)" } else { "" })
+                });
                 eprintln!(
-                    "hvla run: {:8.3} s  {:<16} σ {:.2}  chunks {}  latency p95 {}",
+                    "hvla run: {:8.3} s  {:<16} track L {:.4} R {:.4} rad  tick p99 {}  chunk age {}  chunks {}  latency p95 {}  σ {:.2}{}",
                     started.elapsed().as_secs_f64(),
                     rec.state.to_string(),
-                    rec.sigma,
+                    track(0),
+                    track(1),
+                    recent_p99_us(&watch.compute_ns).map_or("-".to_string(), |us| format!("{us:.0} µs")),
+                    chunk_age,
                     stats.chunks_handed_off,
                     stats.latency_p95_ns.map_or("-".to_string(), |ns| format!("{:.1} ms", ns as f64 * 1e-6)),
+                    rec.sigma,
+                    stop,
                 );
             }
         }
@@ -562,15 +591,8 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
     let _ = std::io::stdout().flush();
 
     // The closing summary.
-    watch.compute_ns.sort_unstable();
-    watch.wake_late_ns.sort_unstable();
-    let pct_of = |v: &[u64], p: f64| -> f64 {
-        if v.is_empty() {
-            return 0.0;
-        }
-        let i = ((p * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
-        v[i] as f64 * 1e-3
-    };
+    let pct_of =
+        |h: &Histogram<u64>, p: f64| -> f64 { if h.is_empty() { 0.0 } else { h.value_at_quantile(p) as f64 * 1e-3 } };
     let pct = |p: f64| pct_of(&watch.compute_ns, p);
     let late = |p: f64| pct_of(&watch.wake_late_ns, p);
     eprintln!("hvla run: summary");
@@ -696,16 +718,9 @@ fn status_snapshot(last: Option<&TickRecord>, watch: &Watch, started: Instant, s
     s
 }
 
-/// p99 of the last 2000 tick compute times, µs.
-fn recent_p99_us(compute_ns: &[u64]) -> Option<f64> {
-    let tail = &compute_ns[compute_ns.len().saturating_sub(2000)..];
-    if tail.is_empty() {
-        return None;
-    }
-    let mut v = tail.to_vec();
-    v.sort_unstable();
-    let i = ((0.99 * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
-    Some(v[i] as f64 * 1e-3)
+/// p99 of the tick compute times so far, µs (`None` before the first tick).
+fn recent_p99_us(compute_ns: &Histogram<u64>) -> Option<f64> {
+    (!compute_ns.is_empty()).then(|| compute_ns.value_at_quantile(0.99) as f64 * 1e-3)
 }
 
 /// The pre-flight list printed before enabling (SPEC §6 / issue 12): firmware, limits, calibration, cameras, buses,
