@@ -420,6 +420,12 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
         while let Ok(rec) = telemetry_rx.pop() {
             telemetry.ingest(&rec);
             telemetry.set_records_dropped(rec.telemetry_dropped);
+            if rec.ruckig_ns > 0 {
+                telemetry.observe_ruckig_ns(rec.ruckig_ns);
+            }
+            if let Some(ns) = rec.qp_ns {
+                telemetry.observe_qp_solve_ns(ns);
+            }
             watch.compute_ns.saturating_record(rec.compute_ns.max(1));
             watch.wake_late_ns.saturating_record(rec.wake_late_ns.max(1));
             if let Some(t) = rec.transition {

@@ -179,6 +179,10 @@ pub struct TickRecord {
     pub deadline_missed: bool,
     /// Records the telemetry ring has dropped so far (it was full).
     pub telemetry_dropped: u64,
+    /// Wall time of both arms' Ruckig updates this tick, ns (0 when nothing was sent).
+    pub ruckig_ns: u64,
+    /// Wall time of the projection step (query, QP, checks, encode) when the tick was projected, ns.
+    pub qp_ns: Option<u64>,
 }
 
 impl TickRecord {
@@ -221,6 +225,8 @@ impl TickRecord {
         wake_late_ns: 0,
         deadline_missed: false,
         telemetry_dropped: 0,
+        ruckig_ns: 0,
+        qp_ns: None,
     };
 }
 
@@ -435,6 +441,8 @@ impl ControlLoop {
 
         // 5. What to send this tick.
         let mut q_ref = self.q_sent_rad;
+        let mut ruckig_ns = 0u64;
+        let mut qp_ns = None;
         match motion {
             Motion::Nothing => {}
             Motion::Enable { reset_first } => self.step_enable(now, reset_first),
@@ -447,8 +455,15 @@ impl ControlLoop {
                 if self.last_motion != motion && motion == Motion::Hold {
                     self.hold_rad = self.q_sent_rad;
                 }
+                // Wall time of the two costly steps, for telemetry (a vDSO clock read: no syscall, no allocation).
+                let t0 = std::time::Instant::now();
                 q_ref = self.reference_for(motion, &exec, &q_meas, t_ns);
+                let t1 = std::time::Instant::now();
                 self.project_and_send(&q_ref, motion, &out, &mut flags);
+                ruckig_ns = t1.duration_since(t0).as_nanos() as u64;
+                if flags.projected {
+                    qp_ns = Some(t1.elapsed().as_nanos() as u64);
+                }
             }
         }
         if matches!(motion, Motion::Nothing | Motion::Disable) {
@@ -498,6 +513,8 @@ impl ControlLoop {
             wake_late_ns: 0,
             deadline_missed,
             telemetry_dropped: self.counters.telemetry_dropped,
+            ruckig_ns,
+            qp_ns,
         };
         &self.record
     }
