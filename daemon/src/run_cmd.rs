@@ -308,7 +308,9 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
     let camera_stop = Arc::new(AtomicBool::new(false));
     let camera_thread = match &world {
         Some(w) => {
-            let mut scene = SyntheticSceneConfig { fps: 15.0, ..SyntheticSceneConfig::default() };
+            // 10 fps is enough for t_obs (the demo reads state, not pixels) and keeps the renderer's share of a small
+            // machine low.
+            let mut scene = SyntheticSceneConfig { fps: 10.0, ..SyntheticSceneConfig::default() };
             scene.world_T_base = config.workcell().world_T_base;
             let camera = SyntheticCamera::new(CameraName::High, scene, w.world.clone(), clock.clone())
                 .map_err(|e| e.to_string())?;
@@ -392,6 +394,7 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
         }
     };
     let mut next_publish = Instant::now();
+    let mut telemetry_alive = true;
     let new_histogram = || Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("valid histogram bounds");
     let mut watch = Watch {
         ticks: 0,
@@ -418,13 +421,25 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
     while !control.is_finished() {
         thread::sleep(Duration::from_millis(10));
         while let Ok(rec) = telemetry_rx.pop() {
-            telemetry.ingest(&rec);
-            telemetry.set_records_dropped(rec.telemetry_dropped);
-            if rec.ruckig_ns > 0 {
-                telemetry.observe_ruckig_ns(rec.ruckig_ns);
-            }
-            if let Some(ns) = rec.qp_ns {
-                telemetry.observe_qp_solve_ns(ns);
+            // Telemetry is non-real-time code on this thread: a panic in it must not take the process (and the
+            // stream of hold targets) down. It raises thread_panicked (→ protective stop + flight recorder) and
+            // telemetry stops; the run goes on.
+            if telemetry_alive {
+                let ingested = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    telemetry.ingest(&rec);
+                    telemetry.set_records_dropped(rec.telemetry_dropped);
+                    if rec.ruckig_ns > 0 {
+                        telemetry.observe_ruckig_ns(rec.ruckig_ns);
+                    }
+                    if let Some(ns) = rec.qp_ns {
+                        telemetry.observe_qp_solve_ns(ns);
+                    }
+                }));
+                if ingested.is_err() {
+                    telemetry_alive = false;
+                    flags.thread_panicked.store(true, Ordering::Release);
+                    eprintln!("hvla run: telemetry panicked; protective stop, telemetry off for the rest of the run");
+                }
             }
             watch.compute_ns.saturating_record(rec.compute_ns.max(1));
             watch.wake_late_ns.saturating_record(rec.wake_late_ns.max(1));
@@ -532,7 +547,7 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
             push(&mut inbox_tx, &mut in_flight, OperatorCommand::Park);
             sent_park = true;
         }
-        if Instant::now() >= next_publish {
+        if telemetry_alive && Instant::now() >= next_publish {
             next_publish += Duration::from_millis(100);
             snapshots.publish(telemetry.snapshot());
         }
@@ -581,11 +596,16 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
     let outcome = control.join().map_err(|_| "the control thread panicked; the arms hold their last target")?;
     drop(in_flight);
     drop(operator);
-    telemetry.flush();
-    let final_snapshot = telemetry.snapshot();
-    snapshots.publish(final_snapshot.clone());
+    let flight_files = if telemetry_alive {
+        telemetry.flush();
+        let final_snapshot = telemetry.snapshot();
+        let files = final_snapshot.flight_recordings.clone();
+        snapshots.publish(final_snapshot);
+        files
+    } else {
+        Vec::new()
+    };
     drop(metrics);
-    let flight_files = final_snapshot.flight_recordings.clone();
     camera_stop.store(true, Ordering::Release);
     let runner_stats = parts.handle.shutdown();
     if let Some(t) = camera_thread {

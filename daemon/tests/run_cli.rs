@@ -2,9 +2,20 @@
 //! enables from the rest pose, runs the demo script once, parks, disables and exits 0.
 
 use std::process::Command;
+use std::sync::{Mutex, MutexGuard};
+
+/// One wall-clock `hvla run` at a time: several at once on a 2-core CI machine (each with its simulated world,
+/// camera renderer and policy threads, and no real-time priority) can starve one another's control loop past
+/// `feedback_lost_s` — a real fault the supervisor is right to latch, but not what these tests are about.
+static ONE_RUN_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn one_run_at_a_time() -> MutexGuard<'static, ()> {
+    ONE_RUN_AT_A_TIME.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
 
 #[test]
 fn hvla_run_without_a_config_runs_the_demo_parks_and_exits_0() {
+    let _serial = one_run_at_a_time();
     // --no-rt: the test machine may not grant SCHED_FIFO (without it the in-process run warns and goes on anyway).
     let out = Command::new(env!("CARGO_BIN_EXE_hvla"))
         .args(["run", "--no-rt"])
@@ -31,6 +42,7 @@ fn hvla_run_without_a_config_runs_the_demo_parks_and_exits_0() {
 
 #[test]
 fn a_bad_config_is_refused_with_the_key_named() {
+    let _serial = one_run_at_a_time();
     let dir = std::env::temp_dir().join(format!("hvla-run-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let path = dir.join("bad.toml");
@@ -44,6 +56,7 @@ fn a_bad_config_is_refused_with_the_key_named() {
 
 #[test]
 fn ctrl_c_parks_and_exits_0_the_same_way() {
+    let _serial = one_run_at_a_time();
     use std::io::{BufRead, BufReader};
     let mut child = Command::new(env!("CARGO_BIN_EXE_hvla"))
         .args(["run", "--no-rt"])
@@ -76,6 +89,7 @@ fn ctrl_c_parks_and_exits_0_the_same_way() {
 
 #[test]
 fn hvla_ctl_drives_a_running_daemon_through_its_socket() {
+    let _serial = one_run_at_a_time();
     use std::io::{BufRead, BufReader};
     let dir = std::env::temp_dir().join(format!("hvla-run-ctl-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
