@@ -229,13 +229,11 @@ struct Watch {
     chunks_received: u64,
     chunks_rejected: u64,
     state: Option<State>,
-    last_transition: Option<Transition>,
     enable_refused: Option<Transition>,
     was_running: bool,
     /// Tick compute and wake-up lateness over the whole run, ns (fixed memory, 3 significant digits).
     compute_ns: Histogram<u64>,
     wake_late_ns: Histogram<u64>,
-    max_ticks_seen: u64,
 }
 
 fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
@@ -402,12 +400,10 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
         chunks_received: 0,
         chunks_rejected: 0,
         state: None,
-        last_transition: None,
         enable_refused: None,
         was_running: false,
         compute_ns: new_histogram(),
         wake_late_ns: new_histogram(),
-        max_ticks_seen: 0,
     };
     let mut sent_enable = false;
     let mut sent_run = false;
@@ -448,7 +444,6 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
                 if t.from == State::Enabling && t.to == State::Disabled {
                     watch.enable_refused = Some(t);
                 }
-                watch.last_transition = Some(t);
             }
             if rec.state == State::Running {
                 watch.was_running = true;
@@ -613,7 +608,6 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
     }
     drop(world);
     let (end, counters, rt_ok) = outcome?;
-    watch.max_ticks_seen = end.ticks;
     let _ = std::io::stdout().flush();
 
     // The closing summary.

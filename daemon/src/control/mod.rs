@@ -285,7 +285,6 @@ pub struct ControlLoop {
     pub(crate) qd_sent_prev_rad_s: [f64; JOINTS],
     pub(crate) qd_sent_prev2_rad_s: [f64; JOINTS],
     pub(crate) hold_rad: [f64; JOINTS],
-    pub(crate) has_sent: bool,
     // Enabling.
     pub(crate) enabling: [Option<EnableSequence>; 2],
     pub(crate) resetting: [Option<ResetSequence>; 2],
@@ -457,7 +456,7 @@ impl ControlLoop {
                 }
                 // Wall time of the two costly steps, for telemetry (a vDSO clock read: no syscall, no allocation).
                 let t0 = std::time::Instant::now();
-                q_ref = self.reference_for(motion, &exec, &q_meas, t_ns);
+                q_ref = self.reference_for(motion, &exec, t_ns);
                 let t1 = std::time::Instant::now();
                 self.project_and_send(&q_ref, motion, &out, &mut flags);
                 ruckig_ns = t1.duration_since(t0).as_nanos() as u64;
@@ -654,18 +653,10 @@ impl ControlLoop {
         }
         self.otg[i].reset(&JointMotion { q_rad: q_meas, qd_rad_s: qd_meas, qdd_rad_s2: [0.0; 6] });
         self.grippers[i].hold(holding.gripper_stroke_m, now.as_nanos());
-        self.has_sent = true;
     }
 
     /// Ruckig's output for this tick's motion: the position target handed to the projection.
-    fn reference_for(
-        &mut self,
-        motion: Motion,
-        exec: &ExecutorOutput,
-        q_meas: &[[f64; 6]; 2],
-        t_ns: u64,
-    ) -> [f64; JOINTS] {
-        let _ = q_meas;
+    fn reference_for(&mut self, motion: Motion, exec: &ExecutorOutput, t_ns: u64) -> [f64; JOINTS] {
         let mut q_r = [[0.0; 6]; 2];
         for i in 0..2 {
             let result = match motion {
@@ -685,7 +676,8 @@ impl ControlLoop {
                         self.otg[i].track(&q, &qd, self.s.lookahead_s, self.s.velocity_rad_s)
                     }
                     None => {
-                        let hold: [f64; 6] = std::array::from_fn(|j| self.hold_or_sent(i, j));
+                        // Nothing to follow (the chunk ended, or none yet): stop where the command is.
+                        let hold: [f64; 6] = std::array::from_fn(|j| self.q_sent_rad[6 * i + j]);
                         self.otg[i].track(&hold, &[0.0; 6], self.s.lookahead_s, self.s.velocity_rad_s)
                     }
                 },
@@ -711,10 +703,6 @@ impl ControlLoop {
             };
         }
         join(&q_r)
-    }
-
-    fn hold_or_sent(&self, i: usize, j: usize) -> f64 {
-        self.q_sent_rad[6 * i + j]
     }
 
     /// The park pose kept `park_margin_rad` inside the hard limits, and the speed for this tick: the park speed,
@@ -864,7 +852,6 @@ impl ControlLoop {
                 flags.sanity_rejected[i] = true;
             }
         }
-        self.has_sent = true;
     }
 
     fn reset_ruckig_at(&mut self, q: &[f64; JOINTS]) {

@@ -8,7 +8,6 @@ use std::time::Duration;
 
 use hvla_drivers::arm::{EnableConfig, QueryConfig, QueryResults, StartupQueries, Step, hard_limits};
 use hvla_drivers::protocol::FirmwareProfile;
-use hvla_drivers::time::MonoTime;
 use hvla_policy::frames::StateSampleSender;
 use hvla_policy::handoff::ChunkConsumer;
 use hvla_safety::collision::{CandidateBuffer, CollisionConfig, CollisionScene};
@@ -340,7 +339,6 @@ pub fn build(
         qd_sent_prev_rad_s: [0.0; JOINTS],
         qd_sent_prev2_rad_s: [0.0; JOINTS],
         hold_rad: [0.0; JOINTS],
-        has_sent: false,
         enabling: [None, None],
         resetting: [None, None],
         enable_report: [EnableReport::Pending; 2],
@@ -366,5 +364,4 @@ pub fn seed_from_feedback(ctl: &mut ControlLoop) {
             }
         }
     }
-    let _ = MonoTime::ZERO;
 }
