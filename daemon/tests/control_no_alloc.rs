@@ -2,57 +2,20 @@
 //! switches and blends, projected ticks, a protective stop, parking, disable) under a counting allocator. clarabel's
 //! own allocations inside the projection are attributed by its thread-local flag and must stay ≤ 1 per solve.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use hvla_daemon::config::Config;
 use hvla_daemon::control::JOINTS;
 use hvla_daemon::control::sim::{SimRig, joint_chunk};
 use hvla_drivers::time::MonoTime;
 use hvla_hil_mock::faults::FaultSchedule;
 use hvla_hil_mock::world::WorldConfig;
-use hvla_safety::projection::inside_solver;
 use hvla_safety::supervisor::{OperatorCommand, State};
 
-thread_local! {
-    static OURS: Cell<usize> = const { Cell::new(0) };
-    static SOLVER: Cell<usize> = const { Cell::new(0) };
-}
+mod counting_alloc;
 
-struct CountingAllocator;
-
-// SAFETY: every method forwards to the system allocator unchanged; counting touches only const-initialized
-// thread-local Cells (and clarabel's flag, also one), which neither allocate nor re-enter the allocator.
-unsafe impl GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` came from `System.alloc` with this layout.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        // SAFETY: `ptr`/`layout` describe a live System allocation.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-fn count() {
-    let cell = if inside_solver() { &SOLVER } else { &OURS };
-    let _ = cell.try_with(|n| n.set(n.get() + 1));
-}
+use counting_alloc::{CountingAllocator, counts};
 
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator;
-
-fn counts() -> (usize, usize) {
-    (OURS.with(Cell::get), SOLVER.with(Cell::get))
-}
 
 #[test]
 fn thousands_of_ticks_of_the_full_loop_allocate_nothing_of_ours() {
@@ -72,7 +35,7 @@ fn thousands_of_ticks_of_the_full_loop_allocate_nothing_of_ours() {
     let mut max_ours_tick = (0usize, 0usize);
     let mut tick = |rig: &mut SimRig, op: Option<OperatorCommand>| {
         deadline += period;
-        let now = hvla_drivers::time::MonoTime::from_nanos(deadline);
+        let now = MonoTime::from_nanos(deadline);
         use hvla_daemon::control::pacer::Pacer;
         let now = rig.pacer.wait_until(now);
         let (o0, s0) = counts();
@@ -87,7 +50,6 @@ fn thousands_of_ticks_of_the_full_loop_allocate_nothing_of_ours() {
         }
         rec
     };
-    let _ = MonoTime::ZERO;
     tick(&mut rig, Some(OperatorCommand::Start));
     for _ in 0..1500 {
         if tick(&mut rig, None).state == State::Holding {
@@ -98,7 +60,6 @@ fn thousands_of_ticks_of_the_full_loop_allocate_nothing_of_ours() {
     tick(&mut rig, Some(OperatorCommand::Start));
     assert_eq!(rig.ctl.state(), State::Running);
     // Chunks: a slow one, then fast overlapping ones that meet the TCP cap, a switch every 0.3 s.
-    let hold = *rig.ctl.q_sent_rad();
     for n in 0..8u64 {
         let t_obs = rig.now_ns() - 20_000_000;
         let speed = if n < 2 { 0.2 } else { 1.4 };
@@ -116,7 +77,6 @@ fn thousands_of_ticks_of_the_full_loop_allocate_nothing_of_ours() {
             tick(&mut rig, None);
         }
     }
-    let _ = hold;
     // An operator stop (protective stop → Holding), start again, then park and disable.
     tick(&mut rig, Some(OperatorCommand::Stop));
     for _ in 0..400 {

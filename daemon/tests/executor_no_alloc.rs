@@ -2,8 +2,6 @@
 //! `set_speed_scale`, `reference_on_clock`) allocate nothing (SPEC §5 allocation rule), over 20 simulated seconds
 //! per mode with switches, blends, rejections of every kind, pauses, a pause timeout, a transient stop and a clear.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::hint::black_box;
 
 use hvla_daemon::executor::{
@@ -11,43 +9,12 @@ use hvla_daemon::executor::{
 };
 use hvla_policy::handoff::PreparedChunk;
 
-thread_local! {
-    // Per thread, so the test harness's own threads do not count against the one under test.
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
+mod counting_alloc;
 
-struct CountingAllocator;
-
-// SAFETY: every method forwards to the system allocator unchanged; counting touches only a const-initialized
-// thread-local Cell, which neither allocates nor re-enters the allocator.
-unsafe impl GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
-        // SAFETY: same contract as the caller's: a non-zero-size layout.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` came from `System.alloc` with this layout (via `alloc` above).
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
-        // SAFETY: `ptr`/`layout` describe a live System allocation; the caller guarantees `new_size`.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use counting_alloc::{CountingAllocator, allocations_in};
 
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator;
-
-/// Heap allocations (and reallocations) made on this thread while `f` runs.
-fn allocations_in(f: impl FnOnce()) -> usize {
-    let before = ALLOCATIONS.with(Cell::get);
-    f();
-    ALLOCATIONS.with(Cell::get) - before
-}
 
 const MS: u64 = 1_000_000;
 const TICK_NS: u64 = 5 * MS;

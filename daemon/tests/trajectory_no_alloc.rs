@@ -2,47 +2,14 @@
 //! refused-input paths) over thousands of calls under a counting global allocator (its own test binary, so
 //! no other test's allocations are counted; counts are per thread).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use hvla_daemon::trajectory::{ARM_JOINTS, ArmTrajectory, JointMotion, RuckigConfig, TrajectoryError};
 
-thread_local! {
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
+mod counting_alloc;
 
-/// Counts allocations and reallocations on the calling thread, then defers to the system allocator.
-struct CountingAllocator;
-
-// SAFETY: every method forwards to the system allocator unchanged; counting touches only a const-initialized
-// thread-local Cell, which neither allocates nor re-enters the allocator.
-unsafe impl GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
-        // SAFETY: same contract as the caller's: a non-zero-size layout.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` came from `System.alloc` with this layout (via `alloc` above).
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
-        // SAFETY: `ptr`/`layout` describe a live System allocation; the caller guarantees `new_size`.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use counting_alloc::{CountingAllocator, allocations_in};
 
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator;
-
-fn allocations_in(f: impl FnOnce()) -> usize {
-    let before = ALLOCATIONS.with(Cell::get);
-    f();
-    ALLOCATIONS.with(Cell::get) - before
-}
 
 const DT_S: f64 = 0.005;
 const LOOKAHEAD_S: f64 = 0.02;
