@@ -143,3 +143,13 @@ fn hvla_ctl_drives_a_running_daemon_through_its_socket() {
     assert!(!socket.exists(), "the socket file is removed at exit");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn an_out_of_range_speed_scale_is_refused_before_anything_starts() {
+    let out =
+        Command::new(env!("CARGO_BIN_EXE_hvla")).args(["run", "--no-rt", "--speed-scale", "2"]).output().expect("runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("--speed-scale 2 is not allowed: expected 0.1 to 1.0"), "{stderr}");
+    assert!(!stderr.contains("Enabling"), "nothing may start: {stderr}");
+}
