@@ -166,8 +166,9 @@ pub fn check_listen(addr: &SocketAddr, allow_remote: bool) -> Result<(), String>
 
 /// Runs `hvla mock`.
 pub fn run(args: &MockArgs) -> ExitCode {
+    crate::logging::init("mock");
     let fail = |message: String| {
-        eprintln!("hvla mock: {message}");
+        tracing::error!("{message}");
         ExitCode::from(1)
     };
     if let Err(e) = check_listen(&args.listen, args.allow_remote) {
@@ -191,7 +192,7 @@ pub fn run(args: &MockArgs) -> ExitCode {
         // As in `hvla can dump`: the `ctrlc` crate with its `termination` feature, so SIGTERM ends the
         // mock as cleanly as Ctrl-C. The handler only sets a flag.
         if let Err(e) = ctrlc::set_handler(move || stop.store(true, Ordering::Release)) {
-            eprintln!("hvla mock: Ctrl-C will not end the mock cleanly ({e})");
+            tracing::warn!("Ctrl-C will not end the mock cleanly ({e})");
         }
     }
     let listener = match TcpListener::bind(args.listen) {
@@ -228,9 +229,9 @@ pub fn run(args: &MockArgs) -> ExitCode {
             format!("{ch} ({bus})")
         })
         .collect();
-    eprintln!("hvla mock: serving {}", served.join(", "));
-    eprintln!(
-        "hvla mock: hvla configs use socketcand://{addr}/can_left; python-can and the SDK use bustype \"socketcand\" \
+    tracing::info!(%addr, "serving {}", served.join(", "));
+    tracing::info!(
+        "hvla configs use socketcand://{addr}/can_left; python-can and the SDK use bustype \"socketcand\" \
          with CAN_CONFIG='{{\"host\": \"{}\", \"port\": {}}}'",
         addr.ip(),
         addr.port()
@@ -255,7 +256,7 @@ pub fn run(args: &MockArgs) -> ExitCode {
             started.elapsed().as_secs_f64()
         ));
     }
-    eprintln!("hvla mock: stopped after {:.1} s; {stats}", started.elapsed().as_secs_f64());
+    tracing::info!("stopped after {:.1} s; {stats}", started.elapsed().as_secs_f64());
     ExitCode::SUCCESS
 }
 

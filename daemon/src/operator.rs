@@ -411,6 +411,9 @@ pub struct ServerOptions {
     pub max_connections: usize,
     /// The longest request line, bytes without the newline.
     pub max_line_bytes: usize,
+    /// Test hook: a connection that reads exactly this line panics (exercises the `catch_unwind` path). `None` in
+    /// the product.
+    pub panic_on_line: Option<&'static str>,
 }
 
 impl Default for ServerOptions {
@@ -420,6 +423,7 @@ impl Default for ServerOptions {
             idle_timeout: Duration::from_secs(30),
             max_connections: 32,
             max_line_bytes: MAX_LINE_BYTES,
+            panic_on_line: None,
         }
     }
 }

@@ -101,7 +101,7 @@ impl PolicyBackend for DemoWatch {
             && let Some(p) = phases
         {
             // The backend worker thread, not the control thread: printing here is fine.
-            eprintln!("hvla run: demo: left {:?}, right {:?}", p[0], p[1]);
+            tracing::info!(left = ?p[0], right = ?p[1], "demo: left {:?}, right {:?}", p[0], p[1]);
         }
         self.phases = phases;
         if phases.is_some_and(|p| p.iter().all(|&ph| ph == DemoPhase::Done)) {
@@ -112,12 +112,14 @@ impl PolicyBackend for DemoWatch {
 }
 
 fn fail(message: impl std::fmt::Display) -> ExitCode {
-    eprintln!("hvla run: {message}");
+    tracing::error!("{message}");
     ExitCode::from(1)
 }
 
 /// Runs `hvla run`.
 pub fn run(args: &RunArgs) -> ExitCode {
+    crate::logging::init("run");
+    crate::panic_guard::install_hook();
     let config = match &args.config {
         Some(path) => match Config::load(path) {
             Ok(c) => c,
@@ -208,7 +210,7 @@ fn start_camera(
                         Err(e) => {
                             failures += 1;
                             if failures == 1 {
-                                eprintln!("hvla run: {e}");
+                                tracing::warn!(camera = "cam_high", "{e}");
                             }
                             flags.camera_lost.store(true, Ordering::Release);
                         }
@@ -242,8 +244,11 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
     let world = if in_process { Some(WorldThread::start(config, clock.clone())?) } else { None };
     let network = world.as_ref().map(|w| w.network.clone());
     let profile = config.buses.firmware.map_or(FirmwareProfile::SDK_DEFAULT, FirmwareProfile::for_version);
-    let open = |url| -> Result<Box<dyn Bus>, String> {
-        bus::open(url, clock.clone(), network.as_deref()).map_err(|e| e.to_string())
+    let mut rx_threads = Vec::new();
+    let mut open = |url| -> Result<Box<dyn Bus>, String> {
+        let opened = bus::open_with_link(url, clock.clone(), network.as_deref()).map_err(|e| e.to_string())?;
+        rx_threads.extend(opened.rx_thread);
+        Ok(opened.bus)
     };
     let mut arms = [ArmIo::new(open(&config.buses.left)?, profile), ArmIo::new(open(&config.buses.right)?, profile)];
     let lc = LoopConfig::from_config(config);
@@ -254,8 +259,11 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
     let (facts, model) =
         startup::arm_facts(&results, &lc, &|v| startup::load_model(config, v)).map_err(|e| e.to_string())?;
     for (i, f) in facts.iter().enumerate() {
-        eprintln!(
-            "hvla run: {} arm: firmware {}, gripper max stroke {:.3} m",
+        tracing::info!(
+            arm = ["left", "right"][i],
+            firmware = %f.results.firmware,
+            gripper_max_stroke_m = f.results.gripper_max_stroke_m,
+            "{} arm: firmware {}, gripper max stroke {:.3} m",
             ["left", "right"][i],
             f.results.firmware,
             f.results.gripper_max_stroke_m
@@ -334,7 +342,7 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
     let mut ctl = startup::build(&lc, arms, &facts, model, gates, links).map_err(|e| e.to_string())?;
     startup::seed_from_feedback(&mut ctl);
     for line in preflight(config, args, &ctl, &facts, &store) {
-        eprintln!("{line}");
+        crate::logging::report(&line);
     }
     if let Some(s) = args.speed_scale {
         ctl.set_speed_scale(s).map_err(|e| e.to_string())?;
@@ -344,6 +352,15 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
         rt::RtRequest { priority: i32::from(config.control.rt_priority), cpu: config.control.cpu, lock_memory: true };
     let want_rt = config.control.realtime && !args.no_rt;
     let real_buses = !in_process;
+    if want_rt {
+        // The buses' RX threads exist already (opened above): one below the control thread, so frames are stamped
+        // on arrival ahead of everything but the tick. Refused like the control thread's own set-up.
+        for &thread in &rx_threads {
+            if let Err(e) = rt::raise_thread(thread, i32::from(config.control.rx_priority())) {
+                return Err(e.to_string());
+            }
+        }
+    }
     let control = thread::Builder::new()
         .name("hvla-control".into())
         .spawn(move || -> Result<(RunEnd, LoopCounters, bool), String> {
@@ -352,10 +369,10 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
                 match rt::apply(&rt_request) {
                     Ok(()) => rt_ok = true,
                     Err(e) if real_buses => return Err(e.to_string()),
-                    Err(e) => eprintln!("hvla run: warning: {e}; continuing without real-time (simulated arms)"),
+                    Err(e) => tracing::warn!("{e}; continuing without real-time (simulated arms)"),
                 }
             } else {
-                eprintln!("hvla run: warning: real-time set-up skipped (--no-rt); jitter is non-RT");
+                tracing::warn!("real-time set-up skipped (--no-rt); jitter is non-RT");
             }
             let end = run_ticks(&mut ctl, &mut WallPacer, &mut inbox_rx, None);
             Ok((end, *ctl.counters(), rt_ok))
@@ -383,11 +400,11 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
     let snapshots = SharedSnapshot::new();
     let metrics = match MetricsServer::bind(metrics_addr(config.telemetry.metrics_port), snapshots.clone()) {
         Ok((server, addr)) => {
-            eprintln!("hvla run: metrics on http://{addr}/metrics");
+            tracing::info!(%addr, "metrics on http://{addr}/metrics");
             Some(server)
         }
         Err(e) => {
-            eprintln!("hvla run: warning: metrics endpoint off: {e}");
+            tracing::warn!("metrics endpoint off: {e}");
             None
         }
     };
@@ -414,177 +431,206 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
     let mut in_flight: VecDeque<Option<PendingRequest>> = VecDeque::new();
     let mut operator_active = false;
     let mut speed_scale = args.speed_scale.unwrap_or(config.executor.speed_scale);
-    while !control.is_finished() {
-        thread::sleep(Duration::from_millis(10));
-        while let Ok(rec) = telemetry_rx.pop() {
-            // Telemetry is non-real-time code on this thread: a panic in it must not take the process (and the
-            // stream of hold targets) down. It raises thread_panicked (→ protective stop + flight recorder) and
-            // telemetry stops; the run goes on.
-            if telemetry_alive {
-                let ingested = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    telemetry.ingest(&rec);
-                    telemetry.set_records_dropped(rec.telemetry_dropped);
-                    if rec.ruckig_ns > 0 {
-                        telemetry.observe_ruckig_ns(rec.ruckig_ns);
+    let mut panic_watch = crate::panic_guard::PanicWatch::new();
+    let main_loop_panic_after = main_loop_panic_hook();
+    // The main loop runs under `catch_unwind`: a panic in it (status line, operator replies, the run script) must
+    // not end the process while the arms hold. It raises thread_panicked (→ protective stop + flight recorder) and
+    // the degraded loop below keeps what safety needs: telemetry and the flight recorder, transitions in the log,
+    // signals → park. Operator requests then time out in their connections with "the daemon did not answer".
+    let main_loop_ok = crate::panic_guard::guarded("the main loop", || {
+        while !control.is_finished() {
+            thread::sleep(Duration::from_millis(10));
+            if panic_watch.new_panics() > 0 {
+                // Some thread panicked (its own guard kept it alive, or it ended): the pair stops protectively.
+                flags.thread_panicked.store(true, Ordering::Release);
+            }
+            if main_loop_panic_after.is_some_and(|after| started.elapsed() >= after) {
+                panic!("test hook: {MAIN_LOOP_PANIC_VAR}");
+            }
+            while let Ok(rec) = telemetry_rx.pop() {
+                ingest_telemetry(&mut telemetry, &mut telemetry_alive, &rec, &flags);
+                watch.compute_ns.saturating_record(rec.compute_ns.max(1));
+                watch.wake_late_ns.saturating_record(rec.wake_late_ns.max(1));
+                if let Some(t) = rec.transition {
+                    log_transition(&t, started);
+                    if t.from == State::Enabling && t.to == State::Disabled {
+                        watch.enable_refused = Some(t);
                     }
-                    if let Some(ns) = rec.qp_ns {
-                        telemetry.observe_qp_solve_ns(ns);
-                    }
-                }));
-                if ingested.is_err() {
-                    telemetry_alive = false;
-                    flags.thread_panicked.store(true, Ordering::Release);
-                    eprintln!("hvla run: telemetry panicked; protective stop, telemetry off for the rest of the run");
                 }
-            }
-            watch.compute_ns.saturating_record(rec.compute_ns.max(1));
-            watch.wake_late_ns.saturating_record(rec.wake_late_ns.max(1));
-            if let Some(t) = rec.transition {
-                eprintln!("hvla run: {:8.3} s  {t}", started.elapsed().as_secs_f64());
-                if t.from == State::Enabling && t.to == State::Disabled {
-                    watch.enable_refused = Some(t);
+                if rec.state == State::Running {
+                    watch.was_running = true;
                 }
+                watch.ticks += 1;
+                watch.deadline_misses += u64::from(rec.deadline_missed);
+                watch.chunks_received += u64::from(rec.flags.chunk_accepted || rec.flags.chunk_rejected);
+                watch.chunks_rejected += u64::from(rec.flags.chunk_rejected);
+                if let Some(cmd) = rec.operator
+                    && let Some(Some(pending)) = in_flight.pop_front()
+                {
+                    let reply = match rec.command_refused {
+                        Some(refusal) => OperatorReply::Refused { reason: refusal.to_string() },
+                        None => OperatorReply::Accepted {
+                            detail: format!("{} accepted; the pair is {}", operator_command_name(cmd), rec.state),
+                        },
+                    };
+                    pending.answer(reply);
+                }
+                watch.state = Some(rec.state);
+                last = Some(rec);
             }
-            if rec.state == State::Running {
-                watch.was_running = true;
-            }
-            watch.ticks += 1;
-            watch.deadline_misses += u64::from(rec.deadline_missed);
-            watch.chunks_received += u64::from(rec.flags.chunk_accepted || rec.flags.chunk_rejected);
-            watch.chunks_rejected += u64::from(rec.flags.chunk_rejected);
-            if let Some(cmd) = rec.operator
-                && let Some(Some(pending)) = in_flight.pop_front()
-            {
-                let reply = match rec.command_refused {
-                    Some(refusal) => OperatorReply::Refused { reason: refusal.to_string() },
-                    None => OperatorReply::Accepted {
-                        detail: format!("{} accepted; the pair is {}", operator_command_name(cmd), rec.state),
-                    },
-                };
-                pending.answer(reply);
-            }
-            watch.state = Some(rec.state);
-            last = Some(rec);
-        }
-        let push = |tx: &mut rtrb::Producer<LoopCommand>, flight: &mut VecDeque<Option<PendingRequest>>, cmd| {
-            if tx.push(LoopCommand::Operator(cmd)).is_ok() {
-                flight.push_back(None);
-            }
-        };
-        // The operator API: status from the last record; commands into the inbox, answered once the tick that
-        // carried them says whether the supervisor took them.
-        if let Some((_, requests)) = &operator {
-            for pending in take_requests(requests) {
-                match pending.request {
-                    OperatorRequest::Status => {
-                        let snapshot = status_snapshot(last.as_ref(), &watch, started, speed_scale);
-                        pending.answer(OperatorReply::Status(snapshot));
-                    }
-                    OperatorRequest::Speed(s) => match inbox_tx.push(LoopCommand::Speed(s)) {
-                        Ok(()) => {
-                            speed_scale = s;
-                            pending.answer(OperatorReply::Accepted { detail: format!("speed scale {s}") });
+            let push = |tx: &mut rtrb::Producer<LoopCommand>, flight: &mut VecDeque<Option<PendingRequest>>, cmd| {
+                if tx.push(LoopCommand::Operator(cmd)).is_ok() {
+                    flight.push_back(None);
+                }
+            };
+            // The operator API: status from the last record; commands into the inbox, answered once the tick that
+            // carried them says whether the supervisor took them.
+            if let Some((_, requests)) = &operator {
+                for pending in take_requests(requests) {
+                    match pending.request {
+                        OperatorRequest::Status => {
+                            let snapshot = status_snapshot(last.as_ref(), &watch, started, speed_scale);
+                            pending.answer(OperatorReply::Status(snapshot));
                         }
-                        Err(_) => pending.answer(OperatorReply::Refused { reason: INBOX_FULL.into() }),
-                    },
-                    OperatorRequest::Command(cmd) => match inbox_tx.push(LoopCommand::Operator(cmd)) {
-                        Ok(()) => {
-                            operator_active = true;
-                            in_flight.push_back(Some(pending));
-                        }
-                        Err(_) => pending.answer(OperatorReply::Refused { reason: INBOX_FULL.into() }),
-                    },
+                        OperatorRequest::Speed(s) => match inbox_tx.push(LoopCommand::Speed(s)) {
+                            Ok(()) => {
+                                speed_scale = s;
+                                pending.answer(OperatorReply::Accepted { detail: format!("speed scale {s}") });
+                            }
+                            Err(_) => pending.answer(OperatorReply::Refused { reason: INBOX_FULL.into() }),
+                        },
+                        OperatorRequest::Command(cmd) => match inbox_tx.push(LoopCommand::Operator(cmd)) {
+                            Ok(()) => {
+                                operator_active = true;
+                                in_flight.push_back(Some(pending));
+                            }
+                            Err(_) => pending.answer(OperatorReply::Refused { reason: INBOX_FULL.into() }),
+                        },
+                    }
                 }
             }
-        }
-        let n = signals.load(Ordering::Acquire);
-        if n > signals_seen {
-            signals_seen = n;
-            eprintln!("hvla run: signal: shutting down (park, disable); again to stop where the arms are");
-            push(&mut inbox_tx, &mut in_flight, OperatorCommand::Signal);
-            sent_park = true;
-        }
-        match watch.state {
-            // Once an operator has sent a command, the run script stands down: the operator drives.
-            _ if operator_active => {}
-            Some(State::Disabled) if !sent_enable && !sent_park => {
-                push(&mut inbox_tx, &mut in_flight, OperatorCommand::Start);
-                sent_enable = true;
-            }
-            Some(State::Disabled) if watch.enable_refused.is_some() && !sent_park => {
+            let n = signals.load(Ordering::Acquire);
+            if n > signals_seen {
+                signals_seen = n;
+                tracing::info!(signals = n, "signal: shutting down (park, disable); again to stop where the arms are");
                 push(&mut inbox_tx, &mut in_flight, OperatorCommand::Signal);
                 sent_park = true;
             }
-            Some(State::Holding) if !sent_run && !sent_park && !args.hold_only => {
-                push(&mut inbox_tx, &mut in_flight, OperatorCommand::Start);
-                sent_run = true;
+            match watch.state {
+                // Once an operator has sent a command, the run script stands down: the operator drives.
+                _ if operator_active => {}
+                Some(State::Disabled) if !sent_enable && !sent_park => {
+                    push(&mut inbox_tx, &mut in_flight, OperatorCommand::Start);
+                    sent_enable = true;
+                }
+                Some(State::Disabled) if watch.enable_refused.is_some() && !sent_park => {
+                    push(&mut inbox_tx, &mut in_flight, OperatorCommand::Signal);
+                    sent_park = true;
+                }
+                Some(State::Holding) if !sent_run && !sent_park && !args.hold_only => {
+                    push(&mut inbox_tx, &mut in_flight, OperatorCommand::Start);
+                    sent_run = true;
+                }
+                Some(State::Holding) if sent_run && watch.was_running && !sent_park => {
+                    // The policy stopped (starvation, a latched stop): the demo cannot go on; park.
+                    push(&mut inbox_tx, &mut in_flight, OperatorCommand::Park);
+                    sent_park = true;
+                }
+                Some(State::Faulted | State::EmergencyStopped) if !sent_park => {
+                    // The supervisor keeps the arms holding (or sends nothing after an e-stop); this run ends with
+                    // exit 3 and the flight recorder. An operator resets with `hvla ctl` (the operator API's issue).
+                    push(&mut inbox_tx, &mut in_flight, OperatorCommand::Signal);
+                    sent_park = true;
+                }
+                Some(State::Running) if !sent_park && demo_done.load(Ordering::Acquire) => {
+                    tracing::info!("the demo script is done; parking");
+                    push(&mut inbox_tx, &mut in_flight, OperatorCommand::Park);
+                    sent_park = true;
+                }
+                _ => {}
             }
-            Some(State::Holding) if sent_run && watch.was_running && !sent_park => {
-                // The policy stopped (starvation, a latched stop): the demo cannot go on; park.
+            if !sent_park && args.duration_s.is_some_and(|d| started.elapsed().as_secs_f64() >= d) {
+                tracing::info!("--duration-s reached; parking");
                 push(&mut inbox_tx, &mut in_flight, OperatorCommand::Park);
                 sent_park = true;
             }
-            Some(State::Faulted | State::EmergencyStopped) if !sent_park => {
-                // The supervisor keeps the arms holding (or sends nothing after an e-stop); this run ends with
-                // exit 3 and the flight recorder. An operator resets with `hvla ctl` (the operator API's issue).
-                push(&mut inbox_tx, &mut in_flight, OperatorCommand::Signal);
-                sent_park = true;
+            if telemetry_alive && Instant::now() >= next_publish {
+                next_publish += Duration::from_millis(100);
+                snapshots.publish(telemetry.snapshot());
             }
-            Some(State::Running) if !sent_park && demo_done.load(Ordering::Acquire) => {
-                eprintln!("hvla run: the demo script is done; parking");
-                push(&mut inbox_tx, &mut in_flight, OperatorCommand::Park);
-                sent_park = true;
+            // The runner's failures, each reason once with its message (the summary counts them all); latencies to
+            // telemetry.
+            while let Ok(event) = parts.handle.events().try_recv() {
+                if let Ok(handoff) = &event.outcome {
+                    telemetry.observe_policy_latency_ns(handoff.latency_ns);
+                }
+                if let Err(e) = &event.outcome
+                    && reported.insert(e.reason())
+                {
+                    tracing::warn!(reason = e.reason(), "policy: {e}");
+                }
             }
-            _ => {}
-        }
-        if !sent_park && args.duration_s.is_some_and(|d| started.elapsed().as_secs_f64() >= d) {
-            eprintln!("hvla run: --duration-s reached; parking");
-            push(&mut inbox_tx, &mut in_flight, OperatorCommand::Park);
-            sent_park = true;
-        }
-        if telemetry_alive && Instant::now() >= next_publish {
-            next_publish += Duration::from_millis(100);
-            snapshots.publish(telemetry.snapshot());
-        }
-        // The runner's failures, each reason once with its message (the summary counts them all); latencies to
-        // telemetry.
-        while let Ok(event) = parts.handle.events().try_recv() {
-            if let Ok(handoff) = &event.outcome {
-                telemetry.observe_policy_latency_ns(handoff.latency_ns);
+            if Instant::now() >= next_status {
+                next_status += status_every;
+                if let Some(rec) = &last {
+                    let stats = parts.handle.stats();
+                    let track = |i: usize| {
+                        (0..6).map(|j| (rec.q_cmd_rad[6 * i + j] - rec.q_meas_rad[6 * i + j]).abs()).fold(0.0, f64::max)
+                    };
+                    let chunk_age = rec
+                        .chunk_t_obs_ns
+                        .map_or("-".to_string(), |t| format!("{:.0} ms", rec.t_ns.saturating_sub(t) as f64 * 1e-6));
+                    // The key: why the arms are stopping, when they are.
+                    let stop = rec.protective_stop.map_or(String::new(), |s| {
+                        format!("  STOP {} {}{}", s.arm, s.reason, if s.latched { " (latched)" } else { "" })
+                    });
+                    let t_s = started.elapsed().as_secs_f64();
+                    let tick_p99 = recent_p99_us(&watch.compute_ns);
+                    tracing::info!(
+                        target: "hvla::status",
+                        t_s,
+                        state = %rec.state,
+                        track_left_rad = track(0),
+                        track_right_rad = track(1),
+                        tick_p99_us = tick_p99,
+                        chunk_age_ms = rec.chunk_t_obs_ns.map(|t| rec.t_ns.saturating_sub(t) as f64 * 1e-6),
+                        chunks = stats.chunks_handed_off,
+                        sigma = rec.sigma,
+                        "{t_s:8.3} s  {:<16} track L {:.4} R {:.4} rad  tick p99 {}  chunk age {}  chunks {}  latency p95 {}  σ {:.2}{}",
+                        rec.state.to_string(),
+                        track(0),
+                        track(1),
+                        tick_p99.map_or("-".to_string(), |us| format!("{us:.0} µs")),
+                        chunk_age,
+                        stats.chunks_handed_off,
+                        stats.latency_p95_ns.map_or("-".to_string(), |ns| format!("{:.1} ms", ns as f64 * 1e-6)),
+                        rec.sigma,
+                        stop,
+                    );
+                }
             }
-            if let Err(e) = &event.outcome
-                && reported.insert(e.reason())
-            {
-                eprintln!("hvla run: policy: {e}");
-            }
         }
-        if Instant::now() >= next_status {
-            next_status += status_every;
-            if let Some(rec) = &last {
-                let stats = parts.handle.stats();
-                let track = |i: usize| {
-                    (0..6).map(|j| (rec.q_cmd_rad[6 * i + j] - rec.q_meas_rad[6 * i + j]).abs()).fold(0.0, f64::max)
-                };
-                let chunk_age = rec
-                    .chunk_t_obs_ns
-                    .map_or("-".to_string(), |t| format!("{:.0} ms", rec.t_ns.saturating_sub(t) as f64 * 1e-6));
-                // The key: why the arms are stopping, when they are.
-                let stop = rec.protective_stop.map_or(String::new(), |s| {
-                    format!("  STOP {} {}{}", s.arm, s.reason, if s.latched { " (latched)" } else { "" })
-                });
-                eprintln!(
-                    "hvla run: {:8.3} s  {:<16} track L {:.4} R {:.4} rad  tick p99 {}  chunk age {}  chunks {}  latency p95 {}  σ {:.2}{}",
-                    started.elapsed().as_secs_f64(),
-                    rec.state.to_string(),
-                    track(0),
-                    track(1),
-                    recent_p99_us(&watch.compute_ns).map_or("-".to_string(), |us| format!("{us:.0} µs")),
-                    chunk_age,
-                    stats.chunks_handed_off,
-                    stats.latency_p95_ns.map_or("-".to_string(), |ns| format!("{:.1} ms", ns as f64 * 1e-6)),
-                    rec.sigma,
-                    stop,
-                );
+    })
+    .is_some();
+    if !main_loop_ok {
+        flags.thread_panicked.store(true, Ordering::Release);
+        while !control.is_finished() {
+            thread::sleep(Duration::from_millis(10));
+            while let Ok(rec) = telemetry_rx.pop() {
+                ingest_telemetry(&mut telemetry, &mut telemetry_alive, &rec, &flags);
+                if let Some(t) = rec.transition {
+                    log_transition(&t, started);
+                }
+            }
+            let n = signals.load(Ordering::Acquire);
+            if n > signals_seen {
+                signals_seen = n;
+                tracing::info!(signals = n, "signal: shutting down (park, disable); again to stop where the arms are");
+                let _ = inbox_tx.push(LoopCommand::Operator(OperatorCommand::Signal));
+            }
+            if telemetry_alive && Instant::now() >= next_publish {
+                next_publish += Duration::from_millis(100);
+                snapshots.publish(telemetry.snapshot());
             }
         }
     }
@@ -615,65 +661,119 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
         |h: &Histogram<u64>, p: f64| -> f64 { if h.is_empty() { 0.0 } else { h.value_at_quantile(p) as f64 * 1e-3 } };
     let pct = |p: f64| pct_of(&watch.compute_ns, p);
     let late = |p: f64| pct_of(&watch.wake_late_ns, p);
-    eprintln!("hvla run: summary");
-    eprintln!(
+    crate::logging::report("hvla run: summary");
+    crate::logging::report(&format!(
         "  ticks {} ({:.1} s), deadline misses {}, real-time {}",
         end.ticks,
         end.ticks as f64 / f64::from(config.control.tick_hz),
         counters.deadline_misses,
         if rt_ok { "yes" } else { "no (non-RT jitter)" }
-    );
-    eprintln!("  tick compute p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs", pct(0.5), pct(0.99), pct(1.0));
-    eprintln!(
+    ));
+    crate::logging::report(&format!(
+        "  tick compute p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs",
+        pct(0.5),
+        pct(0.99),
+        pct(1.0)
+    ));
+    crate::logging::report(&format!(
         "  wake-up after the deadline (period jitter) p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs, max {:.0} µs; kernel {}",
         late(0.5),
         late(0.99),
         late(0.999),
         late(1.0),
         kernel_release()
-    );
-    eprintln!(
+    ));
+    crate::logging::report(&format!(
         "  chunks received {}, rejected {}, inference requests {}, starved ticks {}",
         counters.chunks_received, counters.chunks_rejected, counters.inference_requests, counters.starved_ticks
-    );
-    eprintln!(
+    ));
+    crate::logging::report(&format!(
         "  projected ticks {}, accel-relaxed {}, jerk-relaxed {}, projection failures {}, sanity rejects {}",
         counters.projected_ticks,
         counters.accel_relaxed_ticks,
         counters.jerk_relaxed_ticks,
         counters.projection_failures,
         counters.sanity_rejects
-    );
-    eprintln!(
+    ));
+    crate::logging::report(&format!(
         "  policy latency p50 {}, p95 {}; runner errors {:?}",
         runner_stats.latency_p50_ns.map_or("-".into(), |ns| format!("{:.1} ms", ns as f64 * 1e-6)),
         runner_stats.latency_p95_ns.map_or("-".into(), |ns| format!("{:.1} ms", ns as f64 * 1e-6)),
         runner_stats.errors
-    );
+    ));
     let prep = preparer_handle.counters();
-    eprintln!(
+    crate::logging::report(&format!(
         "  IK: chunks {}, prepared {}, near-singular chunks {}",
         prep.ik.chunks,
         prep.ik.prepared,
         prep.near_singular_chunks()
-    );
+    ));
     for path in &flight_files {
-        eprintln!("  flight recorder written: {}", path.display());
+        crate::logging::report(&format!("  flight recorder written: {}", path.display()));
     }
     if let Some(t) = watch.enable_refused {
-        eprintln!("hvla run: the arms were not enabled: {t}");
+        tracing::error!(reason = %t.reason, "the arms were not enabled: {t}");
         return Ok(ExitCode::from(1));
     }
     match end.exit {
         Some(exit) => {
-            eprintln!("hvla run: {exit}");
             if exit.arms_still_powered() {
-                eprintln!("hvla run: arms are still powered");
+                tracing::error!(code = exit.code, "{exit}");
+                tracing::error!("arms are still powered");
+            } else {
+                tracing::info!(code = exit.code, "{exit}");
             }
             Ok(ExitCode::from(exit.code))
         }
         None => Ok(ExitCode::from(3)),
     }
+}
+
+/// Test hook: `HVLA_TEST_PANIC_MAIN_LOOP_S=1.5` makes the main loop panic once, 1.5 s into the run (the run_cli test
+/// of the degraded loop). Unset in the product; a value that is not a number is ignored.
+pub const MAIN_LOOP_PANIC_VAR: &str = "HVLA_TEST_PANIC_MAIN_LOOP_S";
+
+fn main_loop_panic_hook() -> Option<Duration> {
+    let s: f64 = std::env::var(MAIN_LOOP_PANIC_VAR).ok()?.parse().ok()?;
+    Duration::try_from_secs_f64(s).ok()
+}
+
+/// One record into telemetry. Telemetry is non-real-time code on the main thread: a panic in it must not take the
+/// process (and the stream of hold targets) down. It raises thread_panicked (→ protective stop + flight recorder)
+/// and telemetry stops; the run goes on.
+fn ingest_telemetry(telemetry: &mut Telemetry, alive: &mut bool, rec: &TickRecord, flags: &SharedFlags) {
+    if !*alive {
+        return;
+    }
+    let ingested = crate::panic_guard::guarded("telemetry", || {
+        telemetry.ingest(rec);
+        telemetry.set_records_dropped(rec.telemetry_dropped);
+        if rec.ruckig_ns > 0 {
+            telemetry.observe_ruckig_ns(rec.ruckig_ns);
+        }
+        if let Some(ns) = rec.qp_ns {
+            telemetry.observe_qp_solve_ns(ns);
+        }
+    });
+    if ingested.is_none() {
+        *alive = false;
+        flags.thread_panicked.store(true, Ordering::Release);
+        tracing::error!("telemetry is off for the rest of the run");
+    }
+}
+
+/// A state transition as a log event: the sentence for the terminal, the facts as fields.
+fn log_transition(t: &Transition, started: Instant) {
+    let t_s = started.elapsed().as_secs_f64();
+    tracing::info!(
+        t_s,
+        from = %t.from,
+        to = %t.to,
+        arm = %t.arm,
+        reason = %t.reason,
+        action = t.action.map(|a| a.to_string()),
+        "{t_s:8.3} s  {t}"
+    );
 }
 
 const INBOX_FULL: &str = "the control loop's command inbox is full; retry in a moment";
@@ -695,11 +795,11 @@ fn bind_operator(
     let bound = path.and_then(|p| OperatorServer::bind(&p));
     match bound {
         Ok((server, requests)) => {
-            eprintln!("hvla run: operator API on {} (`hvla ctl status`)", server.path().display());
+            tracing::info!(socket = %server.path().display(), "operator API on {} (`hvla ctl status`)", server.path().display());
             Ok(Some((server, requests)))
         }
         Err(e) if in_process => {
-            eprintln!("hvla run: warning: operator API off: {e}");
+            tracing::warn!("operator API off: {e}");
             Ok(None)
         }
         Err(e) => Err(format!("the operator API could not start: {e}")),

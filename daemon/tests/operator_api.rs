@@ -355,6 +355,39 @@ fn an_over_long_line_is_answered_and_the_connection_closed_others_unaffected() {
 }
 
 #[test]
+fn a_panic_answering_one_connection_ends_it_with_an_error_and_counts_it_others_go_on() {
+    hvla_daemon::panic_guard::install_hook();
+    let mut watch = hvla_daemon::panic_guard::PanicWatch::new();
+    let options = ServerOptions { panic_on_line: Some(r#"{"cmd":"boom"}"#), ..ServerOptions::default() };
+    let fx = Fixture::with("panic", options, |_| Duration::ZERO);
+    let mut bystander = Client::connect(&fx.path());
+    assert_eq!(bystander.ask_json(r#"{"cmd":"status"}"#)["ok"], json!(true));
+
+    let mut c = Client::connect(&fx.path());
+    assert_eq!(c.ask_json(r#"{"cmd":"status"}"#)["ok"], json!(true));
+    let reply: Value = serde_json::from_str(&c.ask(r#"{"cmd":"boom"}"#)).expect("JSON");
+    assert!(error_of(&reply).contains("the daemon failed answering this connection"), "{reply}");
+    assert!(c.closed(), "the panicked connection is closed");
+    assert_eq!(fx.server().stats().panics, 1);
+    // The hook counted it, so `hvla run`'s main thread would raise thread_panicked (→ protective stop).
+    assert!(watch.new_panics() >= 1);
+
+    // The API goes on: the open connection and a new one are answered.
+    assert_eq!(bystander.ask_json(r#"{"cmd":"status"}"#)["ok"], json!(true));
+    let mut after = Client::connect(&fx.path());
+    assert_eq!(after.ask_json(r#"{"cmd":"start"}"#)["ok"], json!(true));
+    drop((bystander, after));
+    fx.wait_idle();
+    assert_eq!(
+        fx.seen(),
+        vec![OperatorRequest::Status; 3]
+            .into_iter()
+            .chain([OperatorRequest::Command(OperatorCommand::Start)])
+            .collect::<Vec<_>>()
+    );
+}
+
+#[test]
 fn a_client_that_disconnects_mid_line_has_sent_nothing() {
     let fx = Fixture::new("midline");
     {

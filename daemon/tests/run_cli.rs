@@ -153,3 +153,88 @@ fn an_out_of_range_speed_scale_is_refused_before_anything_starts() {
     assert!(stderr.contains("--speed-scale 2 is not allowed: expected 0.1 to 1.0"), "{stderr}");
     assert!(!stderr.contains("Enabling"), "nothing may start: {stderr}");
 }
+
+/// A panic in `hvla run`'s main loop (the test hook panics it 2 s in, while the demo runs): the pair stops
+/// protectively with reason thread_panic, the flight recorder is written, the degraded loop still logs and honours
+/// SIGTERM, and the arms park and disable (exit 0). The logs are JSON lines throughout (HVLA_LOG_FORMAT=json), the
+/// panic hook's own message being the one plain-text exception.
+#[test]
+fn a_main_loop_panic_stops_protectively_records_and_still_parks_on_sigterm() {
+    let _serial = one_run_at_a_time();
+    use std::io::{BufRead, BufReader};
+    let dir = std::env::temp_dir().join(format!("hvla-run-panic-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_hvla"))
+        .args(["run", "--no-rt", "--socket"])
+        .arg(dir.join("hvla.sock"))
+        .current_dir(&dir)
+        .env(hvla_daemon::run_cmd::MAIN_LOOP_PANIC_VAR, "2.0")
+        .env("HVLA_LOG_FORMAT", "json")
+        .env("RUST_BACKTRACE", "0")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("hvla runs");
+    let stderr = BufReader::new(child.stderr.take().expect("stderr"));
+    let mut events: Vec<serde_json::Value> = Vec::new();
+    let mut plain = Vec::new();
+    let mut signalled = false;
+    for line in stderr.lines() {
+        let line = line.expect("utf-8");
+        let Ok(event) = serde_json::from_str::<serde_json::Value>(&line) else {
+            plain.push(line);
+            continue;
+        };
+        for key in ["timestamp", "level", "target", "message"] {
+            assert!(event.get(key).is_some(), "{key} missing in {event}");
+        }
+        if !signalled && event["from"] == "Stopping" && event["to"] == "Holding" {
+            // SAFETY: kill(2) with a valid pid of our own child and SIGTERM; no memory is involved.
+            assert_eq!(unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) }, 0);
+            signalled = true;
+        }
+        events.push(event);
+    }
+    let status = child.wait().expect("exit");
+    let dump = || format!("{events:#?}\nplain: {plain:#?}");
+    assert!(signalled, "never stopped and held: {}", dump());
+    assert_eq!(status.code(), Some(0), "{}", dump());
+    // The only plain lines are the panic hook's (a blank line, its message and the backtrace note).
+    assert!(plain.iter().any(|l| l.contains("test hook: HVLA_TEST_PANIC_MAIN_LOOP_S")), "{}", dump());
+    assert!(
+        plain
+            .iter()
+            .all(|l| l.is_empty() || l.starts_with("thread '") || l.starts_with("test hook") || l.starts_with("note:")),
+        "{}",
+        dump()
+    );
+    let transitions: Vec<(String, String, String)> = events
+        .iter()
+        .filter(|e| e.get("from").is_some())
+        .map(|e| {
+            let s = |k: &str| e[k].as_str().unwrap_or_default().to_owned();
+            (s("from"), s("to"), s("reason"))
+        })
+        .collect();
+    let position = |from: &str, to: &str, reason: &str| {
+        transitions.iter().position(|t| (t.0.as_str(), t.1.as_str(), t.2.as_str()) == (from, to, reason))
+    };
+    let stop = position("Running", "Stopping", "thread_panic").unwrap_or_else(|| panic!("{transitions:#?}"));
+    let park = position("Holding", "Parking", "signal").unwrap_or_else(|| panic!("{transitions:#?}"));
+    let parked = position("Parking", "Disabled", "parked").unwrap_or_else(|| panic!("{transitions:#?}"));
+    assert!(stop < park && park < parked, "{transitions:#?}");
+    assert!(
+        events
+            .iter()
+            .any(|e| e["level"] == "ERROR"
+                && e["message"].as_str().is_some_and(|m| m.contains("the main loop panicked")))
+    );
+    // The summary and the pre-flight list come as events too.
+    assert!(events.iter().any(|e| e["target"] == "hvla::report" && e["message"] == "hvla run: summary"));
+    let recorded: Vec<_> = std::fs::read_dir(dir.join("flight_recorder"))
+        .expect("the flight recorder directory")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(recorded.iter().any(|f| f.ends_with("-thread_panic.jsonl")), "{recorded:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -866,6 +866,26 @@ fn metrics_endpoint_times_out_a_silent_client() {
 }
 
 #[test]
+fn a_panic_answering_one_request_drops_that_connection_and_the_endpoint_goes_on() {
+    hvla_daemon::panic_guard::install_hook();
+    let mut watch = hvla_daemon::panic_guard::PanicWatch::new();
+    let options = MetricsOptions { panic_on_path: Some("/boom"), ..MetricsOptions::default() };
+    let (server, addr) = MetricsServer::bind_with(metrics_addr(0), SharedSnapshot::new(), options).expect("bind");
+    let mut s = TcpStream::connect(addr).expect("connect");
+    s.set_read_timeout(Some(Duration::from_secs(10))).expect("timeout");
+    s.write_all(b"GET /boom HTTP/1.1\r\n\r\n").expect("request");
+    let mut answer = Vec::new();
+    let _ = s.read_to_end(&mut answer); // closed (EOF or reset), no answer
+    assert!(answer.is_empty(), "{}", String::from_utf8_lossy(&answer));
+    wait_for("the panic count", || server.stats().panics == 1);
+    assert!(watch.new_panics() >= 1, "the process-wide hook saw it (→ thread_panicked in hvla run)");
+    let (code, _, body) = raw_request(addr, b"GET /metrics HTTP/1.1\r\n\r\n");
+    assert_eq!(code, 200);
+    assert_eq!(parse_exposition(&body).get("hvla_ticks_total"), 0.0);
+    wait_for("the server's counts", || server.stats().ok == 1);
+}
+
+#[test]
 fn metrics_endpoint_refuses_a_non_loopback_address() {
     let any: SocketAddr = "0.0.0.0:0".parse().expect("addr");
     match MetricsServer::bind(any, SharedSnapshot::new()) {

@@ -80,6 +80,16 @@ fn a_scenario_s_events_are_the_counters_of_the_metrics_endpoint_and_a_panic_writ
     assert_eq!(metric(body, "hvla_flight_recorder_writes_total"), Some(1.0));
     let running = records.iter().filter(|r| r.state == State::Running).count() as f64;
     assert_eq!(metric(body, "hvla_state_ticks_total{state=\"Running\"}"), Some(running), "{body}");
+    // Chunk age: one sample per tick that executed the chunk, each t − t_obs (≥ the 20 ms the chunk was old at
+    // hand-off); the 10 ms bucket holds none of them, the 5 s bucket all.
+    let executing: Vec<u64> = records.iter().filter_map(|r| r.chunk_t_obs_ns.map(|t_obs| r.t_ns - t_obs)).collect();
+    assert!(!executing.is_empty() && executing.iter().all(|&age| age >= 20_000_000), "{executing:?}");
+    let n = executing.len() as f64;
+    assert_eq!(metric(body, "hvla_chunk_age_seconds_count"), Some(n), "{body}");
+    assert_eq!(metric(body, "hvla_chunk_age_seconds_bucket{le=\"0.01\"}"), Some(0.0), "{body}");
+    assert_eq!(metric(body, "hvla_chunk_age_seconds_bucket{le=\"5\"}"), Some(n), "{body}");
+    let sum_s: f64 = executing.iter().map(|&ns| ns as f64 * 1e-9).sum();
+    assert!((metric(body, "hvla_chunk_age_seconds_sum").expect("sum") - sum_s).abs() < 1e-6, "{body}");
     drop(server);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -244,7 +244,7 @@ impl Supervisor {
         );
         ctx.observe(
             &mut pair.camera,
-            scope.full && input.camera_lost,
+            scope.policy_path && input.camera_lost,
             none(Reason::CameraLost),
             Action::ProtectiveStop,
             Detail::None,
@@ -252,7 +252,7 @@ impl Supervisor {
         let panic_before = pair.panic;
         ctx.observe(
             &mut pair.panic,
-            scope.full && input.thread_panicked,
+            scope.policy_path && input.thread_panicked,
             none(Reason::ThreadPanic),
             Action::ProtectiveStop,
             Detail::None,
@@ -642,15 +642,16 @@ impl Supervisor {
 
 /// Which conditions each state evaluates.
 fn scope_of(state: State) -> Scope {
-    let none = Scope { link: false, full: false, estop_button: false, starvation: false };
+    let none = Scope { link: false, full: false, estop_button: false, starvation: false, policy_path: false };
     match state {
         State::Disabled => Scope { estop_button: true, ..none },
         // The enable sequence has its own freshness and settle checks; only a dead link matters here.
         State::Enabling => Scope { link: true, ..none },
-        State::Holding | State::Stopping | State::Parking | State::Faulted => {
-            Scope { link: true, full: true, estop_button: true, starvation: false }
+        State::Holding | State::Stopping | State::Faulted => {
+            Scope { link: true, full: true, estop_button: true, starvation: false, policy_path: true }
         }
-        State::Running => Scope { link: true, full: true, estop_button: true, starvation: true },
+        State::Parking => Scope { link: true, full: true, estop_button: true, starvation: false, policy_path: false },
+        State::Running => Scope { link: true, full: true, estop_button: true, starvation: true, policy_path: true },
         // E-stopped arms damp; nothing we could do about a condition changes that.
         State::EmergencyStopped => none,
     }

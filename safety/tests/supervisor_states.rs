@@ -277,6 +277,33 @@ fn shutdown_from_holding_parks_directly_and_a_transient_only_pauses_parking() {
 }
 
 #[test]
+fn a_lost_camera_or_a_panicked_thread_stops_the_policy_but_never_keeps_the_arms_from_parking() {
+    type Set = fn(&mut Rig);
+    let cases: [(Set, Reason); 2] = [
+        (|r| r.input.camera_lost = true, Reason::CameraLost),
+        (|r| r.input.thread_panicked = true, Reason::ThreadPanic),
+    ];
+    for (set, reason) in cases {
+        let mut r = Rig::new();
+        r.enter_running();
+        set(&mut r);
+        let out = r.tick();
+        assert_eq!(transition(&out).3, reason, "the policy stops");
+        assert_eq!(r.tick().state, State::Holding, "{reason}: the stop ends holding");
+        // The condition stays (the camera thread is gone), yet a shutdown parks: parking needs neither.
+        let out = r.op(OperatorCommand::Signal);
+        assert_eq!(transition(&out), (State::Holding, State::Parking, ArmTag::None, Reason::Signal, None), "{reason}");
+        for a in &mut r.input.arms {
+            a.q_meas_rad = [0.0; 6];
+            a.q_cmd_rad = a.q_meas_rad;
+        }
+        let out = r.tick();
+        assert_eq!(transition(&out), (State::Parking, State::Disabled, ArmTag::None, Reason::Parked, None), "{reason}");
+        assert_eq!(out.exit, Some(Exit { code: 0 }), "{reason}");
+    }
+}
+
+#[test]
 fn without_parking_a_shutdown_keeps_holding_and_exits_3() {
     let config = SupervisorConfig {
         shutdown: ShutdownConfig { park_enabled: false, ..ShutdownConfig::default() },

@@ -77,6 +77,39 @@ pub fn apply(request: &RtRequest) -> Result<(), RtError> {
     Ok(())
 }
 
+/// Puts another thread of this process (a bus's RX thread) on SCHED_FIFO at `priority`. Start-up only.
+///
+/// SPEC section 2 runs every RX thread one below the control thread: a frame is then stamped and queued as soon
+/// as it arrives, ahead of every non-real-time thread, yet never preempts the tick that drains it.
+pub fn raise_thread(thread: std::os::unix::thread::RawPthread, priority: i32) -> Result<(), RtError> {
+    let param = libc::sched_param { sched_priority: priority };
+    // SAFETY: `thread` is the handle of a live thread (the caller holds the bus that joins it on drop); `param`
+    // is a valid sched_param that outlives the call.
+    let rc = unsafe { libc::pthread_setschedparam(thread as libc::pthread_t, libc::SCHED_FIFO, &param) };
+    if rc != 0 {
+        return Err(RtError {
+            step: "pthread_setschedparam (bus RX thread)",
+            os_error: std::io::Error::from_raw_os_error(rc).to_string(),
+        });
+    }
+    Ok(())
+}
+
+/// A thread's scheduling policy and priority (`SCHED_FIFO` = 1, `SCHED_OTHER` = 0), for pre-flight and tests.
+pub fn thread_policy(thread: std::os::unix::thread::RawPthread) -> Result<(i32, i32), RtError> {
+    let mut policy = 0;
+    let mut param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: `thread` is a live thread's handle (as in `raise_thread`); both out-pointers are valid locals.
+    let rc = unsafe { libc::pthread_getschedparam(thread as libc::pthread_t, &mut policy, &mut param) };
+    if rc != 0 {
+        return Err(RtError {
+            step: "pthread_getschedparam",
+            os_error: std::io::Error::from_raw_os_error(rc).to_string(),
+        });
+    }
+    Ok((policy, param.sched_priority))
+}
+
 /// Sleeps until `deadline` on CLOCK_MONOTONIC (absolute, so a late wake-up does not shift later deadlines).
 /// Returns at once if the deadline has passed. Allocation-free; interrupted sleeps resume.
 pub fn sleep_until(deadline: MonoTime) {

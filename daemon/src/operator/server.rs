@@ -38,6 +38,8 @@ pub struct ServerStats {
     pub malformed: u64,
     /// Requests the main thread did not answer in time.
     pub timeouts: u64,
+    /// Connection threads that panicked (caught: the client got an error line and the server went on).
+    pub panics: u64,
 }
 
 #[derive(Debug, Default)]
@@ -47,6 +49,7 @@ struct Counters {
     requests: AtomicU64,
     malformed: AtomicU64,
     timeouts: AtomicU64,
+    panics: AtomicU64,
 }
 
 impl Counters {
@@ -57,6 +60,7 @@ impl Counters {
             requests: self.requests.load(Ordering::Relaxed),
             malformed: self.malformed.load(Ordering::Relaxed),
             timeouts: self.timeouts.load(Ordering::Relaxed),
+            panics: self.panics.load(Ordering::Relaxed),
         }
     }
 }
@@ -176,7 +180,15 @@ impl OperatorServer {
             let shared = Arc::clone(&shared);
             thread::Builder::new()
                 .name("hvla-operator".to_owned())
-                .spawn(move || accept_loop(&listener, &stop, &shared, &tx))
+                .spawn(move || {
+                    // A panic in the accept loop must not leave the socket file with nobody answering: start it
+                    // again (its worker list is lost, but each connection thread still ends on its own).
+                    while crate::panic_guard::guarded("operator accept", || accept_loop(&listener, &stop, &shared, &tx))
+                        .is_none()
+                    {
+                        shared.counters.panics.fetch_add(1, Ordering::Relaxed);
+                    }
+                })
                 .map_err(|source| {
                     let _ = fs::remove_file(path);
                     OperatorError::Io {
@@ -368,7 +380,16 @@ fn serve(
     let spawned = thread::Builder::new().name("hvla-operator-conn".to_owned()).spawn(move || {
         let guard = guard;
         let mut stream = stream;
-        connection(&mut stream, &guard.shared, &tx);
+        // A panic answering one client ends that connection (with a line saying so), not the API. The stream and
+        // buffers it was using are dropped with the thread.
+        if crate::panic_guard::guarded("operator connection", || connection(&mut stream, &guard.shared, &tx)).is_none()
+        {
+            guard.shared.counters.panics.fetch_add(1, Ordering::Relaxed);
+            let _ = send_line(
+                &mut stream,
+                &error_line("the daemon failed answering this connection (a bug: see its log); connect again"),
+            );
+        }
     });
     // A failed spawn drops the closure, and with it the guard (the count and registry entry) and the stream.
     spawned.ok()
@@ -410,6 +431,9 @@ fn connection(stream: &mut UnixStream, shared: &Shared, tx: &SyncSender<PendingR
                 shared.counters.malformed.fetch_add(1, Ordering::Relaxed);
                 let _ = send_line(stream, &too_long(max_line));
                 return;
+            }
+            if shared.options.panic_on_line.is_some_and(|l| l.as_bytes() == line) {
+                panic!("test hook: ServerOptions::panic_on_line");
             }
             if let Some(reply) = answer_line(line, shared, tx)
                 && send_line(stream, &reply).is_err()

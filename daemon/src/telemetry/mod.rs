@@ -24,7 +24,7 @@
 //! `hvla_flight_recorder_deferred_total`, `hvla_flight_recorder_suppressed_total`,
 //! `hvla_telemetry_records_dropped_total`, `hvla_telemetry_samples_dropped_total`. Gauge: `hvla_state{state}` (1 for
 //! the current state). Histograms (seconds): `hvla_loop_period_seconds` (difference of consecutive tick times; a
-//! dropped record shows as a double period), `hvla_tick_compute_seconds`, `hvla_policy_latency_seconds`,
+//! dropped record shows as a double period), `hvla_tick_compute_seconds`, `hvla_policy_latency_seconds`, `hvla_chunk_age_seconds`,
 //! `hvla_qp_solve_seconds`, `hvla_ruckig_update_seconds`. Bucket counts are exact; the snapshot's quantiles are
 //! HdrHistogram's (0.1 %).
 //!
@@ -225,6 +225,8 @@ pub struct TelemetrySnapshot {
     pub loop_period: HistogramSnapshot,
     pub tick_compute: HistogramSnapshot,
     pub policy_latency: HistogramSnapshot,
+    /// Age of the executed chunk's observation at each tick that executes one (t − t_obs).
+    pub chunk_age: HistogramSnapshot,
     pub qp_solve: HistogramSnapshot,
     pub ruckig_update: HistogramSnapshot,
 }
@@ -287,6 +289,7 @@ pub struct Telemetry {
     loop_period: LatencyHistogram,
     tick_compute: LatencyHistogram,
     policy_latency: LatencyHistogram,
+    chunk_age: LatencyHistogram,
     qp_solve: LatencyHistogram,
     ruckig_update: LatencyHistogram,
     recorder: FlightRecorder,
@@ -332,6 +335,8 @@ impl Telemetry {
             loop_period: LatencyHistogram::new(&period_bounds_ns(nominal_ns)),
             tick_compute: LatencyHistogram::new(COMPUTE_BOUNDS_NS),
             policy_latency: LatencyHistogram::new(POLICY_LATENCY_BOUNDS_NS),
+            // The same 10 ms … 5 s range: a chunk of 16 steps at 30 Hz is ~0.53 s long, plus the latency.
+            chunk_age: LatencyHistogram::new(POLICY_LATENCY_BOUNDS_NS),
             qp_solve: LatencyHistogram::new(COMPUTE_BOUNDS_NS),
             ruckig_update: LatencyHistogram::new(COMPUTE_BOUNDS_NS),
             recorder: FlightRecorder::new(settings.flight_recorder_ticks),
@@ -368,6 +373,9 @@ impl Telemetry {
         self.state = Some(rec.state);
         self.state_ticks[state_index(rec.state)] += 1;
         self.tick_compute.record_ns(rec.compute_ns);
+        if let Some(t_obs_ns) = rec.chunk_t_obs_ns {
+            self.chunk_age.record_ns(rec.t_ns.saturating_sub(t_obs_ns));
+        }
         let f = &rec.flags;
         self.projected_ticks += u64::from(f.projected);
         self.projection_failures += u64::from(f.projection_failed);
@@ -481,6 +489,7 @@ impl Telemetry {
             loop_period: self.loop_period.snapshot(),
             tick_compute: self.tick_compute.snapshot(),
             policy_latency: self.policy_latency.snapshot(),
+            chunk_age: self.chunk_age.snapshot(),
             qp_solve: self.qp_solve.snapshot(),
             ruckig_update: self.ruckig_update.snapshot(),
         }

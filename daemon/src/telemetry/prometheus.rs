@@ -157,6 +157,11 @@ pub(super) fn render(s: &TelemetrySnapshot) -> String {
         "Policy latency per chunk, inference trigger to hand-off, IK included.",
         &s.policy_latency,
     );
+    o.histogram(
+        "hvla_chunk_age_seconds",
+        "Age of the executed chunk's observation (tick time minus t_obs), sampled at every tick that executes one.",
+        &s.chunk_age,
+    );
     o.histogram("hvla_qp_solve_seconds", "Solve time of the safety projection QP.", &s.qp_solve);
     o.histogram("hvla_ruckig_update_seconds", "Time of one Ruckig update of both arms.", &s.ruckig_update);
     o.0

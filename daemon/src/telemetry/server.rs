@@ -41,6 +41,9 @@ pub struct MetricsOptions {
     pub read_timeout: Duration,
     /// Writing the answer may take this long.
     pub write_timeout: Duration,
+    /// Test hook: a GET of exactly this path panics while answering (exercises the `catch_unwind` path). `None`
+    /// in the product.
+    pub panic_on_path: Option<&'static str>,
 }
 
 impl Default for MetricsOptions {
@@ -49,6 +52,7 @@ impl Default for MetricsOptions {
             allow_remote: false,
             read_timeout: Duration::from_secs(2),
             write_timeout: Duration::from_secs(2),
+            panic_on_path: None,
         }
     }
 }
@@ -101,6 +105,8 @@ pub struct MetricsServerStats {
     pub timeouts: u64,
     /// Connections that failed on I/O (reset, write timeout).
     pub io_errors: u64,
+    /// Requests whose handling panicked (caught: the connection is dropped, the endpoint goes on).
+    pub panics: u64,
 }
 
 #[derive(Debug, Default)]
@@ -111,6 +117,7 @@ struct Counters {
     bad_requests: AtomicU64,
     timeouts: AtomicU64,
     io_errors: AtomicU64,
+    panics: AtomicU64,
 }
 
 /// The running endpoint; dropping it stops the thread (within ~20 ms plus any request in progress).
@@ -172,6 +179,7 @@ impl MetricsServer {
             bad_requests: get(&c.bad_requests),
             timeouts: get(&c.timeouts),
             io_errors: get(&c.io_errors),
+            panics: get(&c.panics),
         }
     }
 
@@ -200,7 +208,13 @@ fn serve(listener: TcpListener, snapshot: SharedSnapshot, options: MetricsOption
     while !stop.load(Ordering::Acquire) {
         match listener.accept() {
             Ok((stream, _peer)) => {
-                let outcome = handle(stream, &snapshot, &options);
+                // One request's panic drops its connection (the client sees it closed), not the endpoint.
+                let Some(outcome) =
+                    crate::panic_guard::guarded("metrics request", || handle(stream, &snapshot, &options))
+                else {
+                    c.panics.fetch_add(1, Ordering::Relaxed);
+                    continue;
+                };
                 let counter = match outcome {
                     Outcome::Ok => &c.ok,
                     Outcome::NotFound => &c.not_found,
@@ -329,6 +343,9 @@ fn handle(mut stream: TcpStream, snapshot: &SharedSnapshot, options: &MetricsOpt
             &[("Allow", "GET, HEAD")],
             true,
         );
+    }
+    if options.panic_on_path.is_some_and(|p| p == path) {
+        panic!("test hook: MetricsOptions::panic_on_path");
     }
     if path.split('?').next() != Some("/metrics") {
         return respond(&mut stream, Outcome::NotFound, "404 Not Found", "not found; try /metrics\n", &[], with_body);

@@ -66,7 +66,7 @@ impl std::fmt::Debug for ThreadedBus {
 }
 
 impl ThreadedBus {
-    /// Wraps a ring whose backend threads are already running.
+    /// Wraps a ring whose backend threads are already running; `threads[0]` is the RX thread.
     pub fn new(
         ring: RingBus,
         link: Arc<LinkStatus>,
@@ -84,6 +84,15 @@ impl ThreadedBus {
     /// The last error the backend saw (the reason a bus is [`BusState::Down`]).
     pub fn last_error(&self) -> Option<String> {
         self.link.last_error()
+    }
+
+    /// The RX thread's pthread handle, so the daemon can raise it to SCHED_FIFO one below the control thread
+    /// (SPEC section 2) without this crate knowing about scheduling. Valid while the bus lives (it joins the
+    /// thread on drop).
+    #[cfg(unix)]
+    pub fn rx_pthread(&self) -> Option<std::os::unix::thread::RawPthread> {
+        use std::os::unix::thread::JoinHandleExt;
+        self.threads.first().map(|t| t.as_pthread_t())
     }
 }
 

@@ -7,7 +7,7 @@ use core::fmt;
 use std::sync::Arc;
 use std::time::Duration;
 
-use super::link::LinkStatus;
+use super::link::{LinkStatus, ThreadedBus};
 use super::socketcand::{self, SocketcandOptions};
 use super::{Bus, BusUrl, MemNetwork};
 use crate::time::Clock;
@@ -107,6 +107,9 @@ pub struct OpenedBus {
     pub bus: Box<dyn Bus>,
     /// `None` for the in-process bus (it cannot fail on its own).
     pub link: Option<Arc<LinkStatus>>,
+    /// The backend's RX thread (see [`ThreadedBus::rx_pthread`]); `None` for the in-process bus.
+    #[cfg(unix)]
+    pub rx_thread: Option<std::os::unix::thread::RawPthread>,
 }
 
 impl fmt::Debug for OpenedBus {
@@ -134,14 +137,18 @@ pub fn open_with_link(
     match url {
         BusUrl::Socketcand { host, port, channel } => {
             let bus = socketcand::connect(host, *port, channel, clock, &SocketcandOptions::default())?;
-            let link = bus.link().clone();
-            Ok(OpenedBus { bus: Box::new(bus), link: Some(link) })
+            Ok(threaded(bus))
         }
         BusUrl::SocketCan { interface } => open_socketcan(url, interface, clock),
         BusUrl::Mem { name } => {
             let endpoint =
                 mem.and_then(|m| m.take(name)).ok_or_else(|| BusOpenError::MemUnavailable { name: name.clone() })?;
-            Ok(OpenedBus { bus: Box::new(endpoint), link: None })
+            Ok(OpenedBus {
+                bus: Box::new(endpoint),
+                link: None,
+                #[cfg(unix)]
+                rx_thread: None,
+            })
         }
     }
 }
@@ -149,8 +156,16 @@ pub fn open_with_link(
 #[cfg(target_os = "linux")]
 fn open_socketcan(_url: &BusUrl, interface: &str, clock: Arc<dyn Clock>) -> Result<OpenedBus, BusOpenError> {
     let bus = super::socketcan::open(interface, clock, &super::socketcan::SocketCanOptions::default())?;
-    let link = bus.link().clone();
-    Ok(OpenedBus { bus: Box::new(bus), link: Some(link) })
+    Ok(threaded(bus))
+}
+
+fn threaded(bus: ThreadedBus) -> OpenedBus {
+    OpenedBus {
+        link: Some(bus.link().clone()),
+        #[cfg(unix)]
+        rx_thread: bus.rx_pthread(),
+        bus: Box::new(bus),
+    }
 }
 
 #[cfg(not(target_os = "linux"))]

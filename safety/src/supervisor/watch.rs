@@ -83,6 +83,10 @@ pub(super) struct Scope {
     pub estop_button: bool,
     /// Starvation (Running only: elsewhere no reference is expected).
     pub starvation: bool,
+    /// What only the policy path needs — the third-person camera and the non-real-time threads (Holding, Running,
+    /// Stopping, Faulted; not Parking: parking uses neither, so a lost camera or a panicked thread must not keep
+    /// the arms from parking on shutdown).
+    pub policy_path: bool,
 }
 
 /// One tick's evaluation context: where events go and what was found.
