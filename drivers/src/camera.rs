@@ -19,13 +19,16 @@
 //! camera or the feature: [`format`] (choosing MJPEG or YUYV at 640×480@30 from what a device
 //! offers), [`select`] (a camera by serial or USB port path through `/dev/v4l`), [`stamp`]
 //! (V4L2 buffer stamps to [`MonoTime`], sequence gaps), [`pixels`] (YUYV to RGB8, JPEG decode),
-//! [`controls`] (exposure and white-balance locking).
+//! [`controls`] (exposure and white-balance locking). [`v4l`] (feature `camera-v4l`) puts them
+//! on a device.
 
 pub mod controls;
 pub mod format;
 pub mod pixels;
 pub mod select;
 pub mod stamp;
+#[cfg(all(feature = "camera-v4l", target_os = "linux"))]
+pub mod v4l;
 
 use core::fmt;
 use std::time::Duration;
