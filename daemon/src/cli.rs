@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 use hvla_drivers::protocol::{FirmwareProfile, FirmwareVersion};
 
-use crate::{can_dump, can_tool, check_cmd, ctl_cmd, mock_cmd, run_cmd};
+use crate::{can_dump, can_tool, check_cmd, ctl_cmd, mock_cmd, run_cmd, scenario_cmd};
 
 /// hvla: the on-robot runtime for the H-VLA policy on AgileX PiPER arms.
 #[derive(Debug, Parser)]
@@ -47,6 +47,13 @@ pub enum Command {
     /// JSON, a command's detail, on stdout. Exit 0: ok; 1: refused or failed (the reason on stderr); 2: no daemon
     /// answers at the socket.
     Ctl(ctl_cmd::CtlArgs),
+    /// A deterministic simulated run of the whole daemon from a scenario file (SPEC section 9), with its report.
+    ///
+    /// `hvla scenario FILE --report OUT.json [--check]`: the world, initial pose, policy, faults and operator
+    /// commands of FILE in simulated time; the report as JSON; --check compares it with the file's [expect]
+    /// (exit 1 naming each unmet expectation). `hvla scenario --library DIR [--safety-md SAFETY.md]` runs every
+    /// scenario of DIR.
+    Scenario(scenario_cmd::ScenarioArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -117,5 +124,6 @@ pub fn run(cli: Cli) -> ExitCode {
         Command::Mock(args) => mock_cmd::run(&args),
         Command::Check(args) => check_cmd::run(&args),
         Command::Ctl(args) => ctl_cmd::run(&args),
+        Command::Scenario(args) => scenario_cmd::run(&args),
     }
 }

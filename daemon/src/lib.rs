@@ -15,5 +15,7 @@ pub mod operator;
 pub mod panic_guard;
 pub mod preparer;
 pub mod run_cmd;
+pub mod scenario;
+pub mod scenario_cmd;
 pub mod telemetry;
 pub mod trajectory;

@@ -576,11 +576,57 @@ impl Runner {
             }
         };
 
-        let validated = validate_chunk(&raw, &observation, &self.config.limits).map_err(RunnerError::ChunkInvalid)?;
+        let preparation = PreparationStep {
+            limits: &self.config.limits,
+            cam_T_base: &self.config.cam_T_base,
+            preparer: &mut *self.preparer,
+            latency: &mut self.latency,
+            clock: &*self.clock,
+        };
+        let (prepared, near_gimbal) = preparation.run(&raw, &observation, t_trigger_ns)?;
+        let latency_ns = prepared.t_handoff_ns.saturating_sub(t_trigger_ns);
+        self.shared.latency_p95_ns.store(prepared.latency_p95_ns.unwrap_or(NO_LATENCY), Ordering::Relaxed);
+        let waypoints_near_singular = prepared.near_singular;
+        let seq = self.publisher.publish(&prepared);
+        self.bump(|s| {
+            s.near_gimbal_chunks += u64::from(near_gimbal);
+            s.near_singular_chunks += u64::from(waypoints_near_singular.iter().any(|&b| b));
+        });
+        Ok(Handoff { seq, obs_id: prepared.obs_id, latency_ns, wrist_mask: mask })
+    }
+}
+
+/// A backend's reply → a chunk ready for the control thread: validation, targets, preparation (IK), the
+/// non-finite check, the latency sample. The runner thread runs it after every reply; `hvla scenario` runs the
+/// same step in simulated time, so a scripted chunk meets exactly the checks a model's does.
+pub struct PreparationStep<'a> {
+    pub limits: &'a ValidationLimits,
+    pub cam_T_base: &'a [Isometry3<f64>; 2],
+    pub preparer: &'a mut dyn ChunkPreparer,
+    pub latency: &'a mut LatencyTracker,
+    pub clock: &'a dyn MonoClock,
+}
+
+impl fmt::Debug for PreparationStep<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("PreparationStep").field("limits", self.limits).finish_non_exhaustive()
+    }
+}
+
+impl PreparationStep<'_> {
+    /// The prepared chunk (its `seq` still 0: the publisher assigns it) and whether an anchor was near gimbal lock.
+    pub fn run(
+        self,
+        raw: &RawChunk,
+        observation: &Observation,
+        t_trigger_ns: u64,
+    ) -> Result<(PreparedChunk, bool), RunnerError> {
+        let validated = validate_chunk(raw, observation, self.limits).map_err(RunnerError::ChunkInvalid)?;
         let chunk = validated.chunk;
-        let targets = chunk_targets(&chunk, &self.config.cam_T_base);
-        let request = PrepareRequest { chunk: &chunk, observation: &observation, targets: &targets };
-        let waypoints = match catch_unwind(AssertUnwindSafe(|| self.preparer.prepare(&request))) {
+        let targets = chunk_targets(&chunk, self.cam_T_base);
+        let request = PrepareRequest { chunk: &chunk, observation, targets: &targets };
+        let preparer = self.preparer;
+        let waypoints = match catch_unwind(AssertUnwindSafe(|| preparer.prepare(&request))) {
             Ok(Ok(w)) => w,
             Ok(Err(rejection)) => return Err(RunnerError::Rejected(rejection)),
             Err(p) => return Err(RunnerError::PreparerPanicked { message: panic_message(p.as_ref()) }),
@@ -588,12 +634,8 @@ impl Runner {
         if let Some((arm, step, joint)) = first_non_finite(&waypoints) {
             return Err(RunnerError::PreparerInvalid { arm, step, joint });
         }
-
         let t_handoff_ns = self.clock.now_ns();
-        let latency_ns = t_handoff_ns.saturating_sub(t_trigger_ns);
-        self.latency.record(latency_ns);
-        let p95 = self.latency.p95_ns();
-        self.shared.latency_p95_ns.store(p95.unwrap_or(NO_LATENCY), Ordering::Relaxed);
+        self.latency.record(t_handoff_ns.saturating_sub(t_trigger_ns));
         let prepared = PreparedChunk {
             seq: 0,
             obs_id: chunk.obs_id,
@@ -606,15 +648,10 @@ impl Runner {
             gripper: *targets.gripper(),
             anchor_u: chunk.anchor_u,
             key_action: chunk.key_action,
-            latency_p95_ns: p95,
+            latency_p95_ns: self.latency.p95_ns(),
             near_singular: waypoints.near_singular,
             near_gimbal: validated.near_gimbal,
         };
-        let seq = self.publisher.publish(&prepared);
-        self.bump(|s| {
-            s.near_gimbal_chunks += u64::from(validated.near_gimbal);
-            s.near_singular_chunks += u64::from(waypoints.near_singular.iter().any(|&b| b));
-        });
-        Ok(Handoff { seq, obs_id: chunk.obs_id, latency_ns, wrist_mask: mask })
+        Ok((prepared, validated.near_gimbal))
     }
 }

@@ -294,6 +294,8 @@ pub struct ControlLoop {
     pub(crate) last_motion: Motion,
     pub(crate) last_starved: bool,
     pub(crate) last_solver_failed: bool,
+    /// Fault injection (`hvla scenario`'s `solver_fail`): the projection fails while set.
+    pub(crate) solver_failure_injected: bool,
     pub(crate) last_sanity_rejected: [bool; 2],
     pub(crate) last_projected: bool,
     pub(crate) record: TickRecord,
@@ -375,6 +377,12 @@ impl ControlLoop {
     }
 
     /// One control tick at `now`. `deadline_missed`: the previous tick overran its period. Allocation-free.
+    /// Fault injection for simulated runs: while `on`, the projection step fails as if the QP had (SPEC section 7,
+    /// `solver_fail`). Never set in `hvla run`.
+    pub fn inject_solver_failure(&mut self, on: bool) {
+        self.solver_failure_injected = on;
+    }
+
     pub fn tick(&mut self, now: MonoTime, operator: Option<OperatorCommand>, deadline_missed: bool) -> &TickRecord {
         let t_ns = now.as_nanos();
         self.counters.ticks += 1;
@@ -758,7 +766,13 @@ impl ControlLoop {
             candidates: self.candidates.as_slice(),
             protective_stop: out.protective_stop.is_some() || motion == Motion::Stop,
         };
-        let result = self.projector.project(&input, &mut self.projection);
+        let result = if self.solver_failure_injected {
+            // A scenario's `solver_fail`: the QP "reports failure" on every tick it is consulted, bypass included,
+            // so the fallback (repeat the last target, protective stop) is what runs.
+            Err(hvla_safety::projection::ProjectionFailure::NonFiniteSolution)
+        } else {
+            self.projector.project(&input, &mut self.projection)
+        };
         let mut q_cmd = self.projection.q_cmd_rad;
         match result {
             Ok(()) => {

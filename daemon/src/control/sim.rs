@@ -12,6 +12,7 @@ use hvla_drivers::protocol::FirmwareProfile;
 use hvla_drivers::time::{Clock, MonoTime, SimClock};
 use hvla_hil_mock::faults::FaultSchedule;
 use hvla_hil_mock::world::{World, WorldConfig};
+use hvla_policy::frames::{FrameStore, ObservationBuilder, ObservationConfig, state_sample_channel};
 use hvla_policy::handoff::{ChunkPublisher, PreparedChunk, chunk_handoff};
 use hvla_safety::kinematics::ArmModel;
 use hvla_safety::supervisor::{OperatorCommand, State};
@@ -70,6 +71,12 @@ pub struct SimRig {
     pub trigger: Arc<ScriptedTrigger>,
     pub flags: Arc<SharedFlags>,
     pub model: ArmModel,
+    /// What start-up learned of each arm (firmware, hard limits).
+    pub facts: [startup::ArmFacts; 2],
+    /// The policy side's view, when built with [`SimRig::with_observations`]: the frame store the scenario's
+    /// synthetic frames go into, and the observation builder fed by the loop's state samples.
+    pub store: Arc<FrameStore>,
+    pub observations: Option<ObservationBuilder>,
     period_ns: u64,
     deadline_ns: u64,
 }
@@ -84,6 +91,25 @@ impl SimRig {
     /// The loop of `config` against a world built from `world` and `faults`, its clock starting at 1 s. Runs the
     /// start-up queries (simulated time passes) and stops before the first tick.
     pub fn new(config: &Config, world: WorldConfig, faults: FaultSchedule) -> Result<SimRig, StartupError> {
+        Self::build(config, world, faults, false)
+    }
+
+    /// [`SimRig::new`], with the loop's state samples feeding an [`ObservationBuilder`] (as in `hvla run`), so a
+    /// scripted policy can observe at any tick.
+    pub fn with_observations(
+        config: &Config,
+        world: WorldConfig,
+        faults: FaultSchedule,
+    ) -> Result<SimRig, StartupError> {
+        Self::build(config, world, faults, true)
+    }
+
+    fn build(
+        config: &Config,
+        world: WorldConfig,
+        faults: FaultSchedule,
+        observe: bool,
+    ) -> Result<SimRig, StartupError> {
         let clock = SimClock::new(MonoTime::from_nanos(1_000_000_000));
         let dyn_clock: Arc<dyn Clock> = clock.clone();
         let world = World::new(world, dyn_clock.clone(), faults);
@@ -103,10 +129,20 @@ impl SimRig {
         let trigger = ScriptedTrigger::new();
         let flags = Arc::new(SharedFlags::default());
         let gates = startup::gates(config, dyn_clock.clone())?;
+        let store = Arc::new(FrameStore::new());
+        let (state_tx, observations) = if observe {
+            // 512 samples = 2.56 s of ticks: a scenario observes at least that often while a policy runs.
+            let (tx, rx) = state_sample_channel(512);
+            let builder =
+                ObservationBuilder::new(store.clone(), Some(rx), config.cam_T_bases(), ObservationConfig::default());
+            (Some(tx), Some(builder))
+        } else {
+            (None, None)
+        };
         let links = LoopLinks {
             consumer,
             trigger: Box::new(SharedTrigger(trigger.clone())),
-            state_tx: None,
+            state_tx,
             telemetry: None,
             flags: flags.clone(),
         };
@@ -114,7 +150,7 @@ impl SimRig {
         startup::seed_from_feedback(&mut ctl);
         let period_ns = (1e9 / lc.tick_hz).round() as u64;
         let deadline_ns = pacer.now().as_nanos();
-        Ok(SimRig { ctl, pacer, publisher, trigger, flags, model, period_ns, deadline_ns })
+        Ok(SimRig { ctl, pacer, publisher, trigger, flags, model, facts, store, observations, period_ns, deadline_ns })
     }
 
     /// The control period, ns.
@@ -129,9 +165,14 @@ impl SimRig {
 
     /// One period: the world steps to the next deadline, then the loop ticks there.
     pub fn tick(&mut self, operator: Option<OperatorCommand>) -> TickRecord {
+        self.tick_with(operator, false)
+    }
+
+    /// [`SimRig::tick`], telling the loop whether this tick's deadline was missed (a scenario's `tick_overrun_s`).
+    pub fn tick_with(&mut self, operator: Option<OperatorCommand>, deadline_missed: bool) -> TickRecord {
         self.deadline_ns += self.period_ns;
         let now = self.pacer.wait_until(MonoTime::from_nanos(self.deadline_ns));
-        *self.ctl.tick(now, operator, false)
+        *self.ctl.tick(now, operator, deadline_missed)
     }
 
     /// Ticks until `until` holds for the last record or `max_ticks` passed; returns whether it held.

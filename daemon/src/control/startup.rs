@@ -346,6 +346,7 @@ pub fn build(
         last_motion: Motion::Nothing,
         last_starved: false,
         last_solver_failed: false,
+        solver_failure_injected: false,
         last_sanity_rejected: [false; 2],
         last_projected: false,
         record: TickRecord::EMPTY,

@@ -1,0 +1,73 @@
+//! The scenario library (`tests/scenarios/*.toml`): every scenario meets its written expectation, in simulated
+//! time, and a report is byte-identical across two runs of the same file (but for `tick_compute_p99_s`).
+
+use std::path::{Path, PathBuf};
+
+use hvla_daemon::scenario::{self, ScenarioFile};
+
+fn library() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/scenarios")
+}
+
+#[test]
+fn every_library_scenario_meets_its_expectation() {
+    let results = scenario::run_library(&library()).expect("the library runs");
+    assert!(results.len() >= 20, "only {} scenarios", results.len());
+    let failed: Vec<String> = results
+        .iter()
+        .filter(|r| !r.failures.is_empty())
+        .map(|r| format!("{}: {}", r.name, r.failures.join("; ")))
+        .collect();
+    assert!(failed.is_empty(), "unmet expectations:\n{}", failed.join("\n"));
+    let without: Vec<&str> = results.iter().filter(|r| r.report.ticks == 0).map(|r| r.name.as_str()).collect();
+    assert!(without.is_empty(), "scenarios that never ticked: {without:?}");
+}
+
+#[test]
+fn a_report_is_byte_identical_across_two_runs_but_for_the_compute_time() {
+    for name in ["demo_run", "fault_frame_drop_rate", "fault_jitter_s"] {
+        let path = library().join(format!("{name}.toml"));
+        let file = ScenarioFile::load(&path).expect("loads");
+        let text = || {
+            let mut r = scenario::run(&file, &library()).expect("runs");
+            r.tick_compute_p99_s = 0.0;
+            serde_json::to_string(&r).expect("json")
+        };
+        assert_eq!(text(), text(), "{name}");
+    }
+}
+
+#[test]
+fn the_cli_writes_the_report_and_checks_the_expectation() {
+    let out = std::env::temp_dir().join(format!("hvla-scenario-{}.json", std::process::id()));
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_hvla"))
+        .args(["scenario", "--check", "--report"])
+        .arg(&out)
+        .arg(library().join("fault_feedback_stop.toml"))
+        .output()
+        .expect("hvla runs");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(0), "{stderr}");
+    assert!(stderr.contains("every expectation met"), "{stderr}");
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).expect("report")).expect("JSON");
+    for key in
+        ["ticks", "final_state", "events", "min_arm_arm_distance_m", "max_joint_jerk_rad_s3", "tick_compute_p99_s"]
+    {
+        assert!(report.get(key).is_some(), "{key} missing");
+    }
+    assert_eq!(report["events"][0]["reason"], "feedback_stale");
+    assert_eq!(report["events"][0]["t_s"], 2.0);
+    let _ = std::fs::remove_file(&out);
+
+    // A bad key is named, and nothing runs.
+    let bad = std::env::temp_dir().join(format!("hvla-scenario-bad-{}.toml", std::process::id()));
+    std::fs::write(
+        &bad,
+        "seed = 1\nduration_s = 2.0\n[[fault]]\nt_s = 1.0\nkind = \"feedback_stop\"\narm = \"middle\"\n",
+    )
+    .expect("write");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_hvla")).arg("scenario").arg(&bad).output().expect("runs");
+    assert_eq!(run.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&run.stderr).contains("middle"), "{}", String::from_utf8_lossy(&run.stderr));
+    let _ = std::fs::remove_file(&bad);
+}
