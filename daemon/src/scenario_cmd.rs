@@ -32,6 +32,7 @@ fn fail(message: impl std::fmt::Display) -> ExitCode {
 
 /// Runs `hvla scenario`.
 pub fn run(args: &ScenarioArgs) -> ExitCode {
+    crate::logging::init("scenario");
     if let Some(dir) = &args.library {
         return library(dir, args.safety_md.as_deref());
     }

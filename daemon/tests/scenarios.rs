@@ -12,15 +12,48 @@ fn library() -> PathBuf {
 #[test]
 fn every_library_scenario_meets_its_expectation() {
     let results = scenario::run_library(&library()).expect("the library runs");
-    assert!(results.len() >= 20, "only {} scenarios", results.len());
+    assert!(results.len() >= 45, "only {} scenarios", results.len());
     let failed: Vec<String> = results
         .iter()
         .filter(|r| !r.failures.is_empty())
         .map(|r| format!("{}: {}", r.name, r.failures.join("; ")))
         .collect();
     assert!(failed.is_empty(), "unmet expectations:\n{}", failed.join("\n"));
-    let without: Vec<&str> = results.iter().filter(|r| r.report.ticks == 0).map(|r| r.name.as_str()).collect();
+    // Only a refused start-up may end before the first tick.
+    let without: Vec<&str> = results
+        .iter()
+        .filter(|r| r.report.ticks == 0 && !r.report.events.iter().any(|e| e.action == "refuse_enable"))
+        .map(|r| r.name.as_str())
+        .collect();
     assert!(without.is_empty(), "scenarios that never ticked: {without:?}");
+    // One scenario per fault kind of SPEC section 7 that a policy run can meet (the leader kinds belong to teleop).
+    for kind in [
+        "frame_drop_rate",
+        "delay_s",
+        "jitter_s",
+        "feedback_stop",
+        "feedback_frozen_values",
+        "bus_off",
+        "bus_error_passive",
+        "tx_queue_full",
+        "corrupt_frames",
+        "wrong_length",
+        "motor_disable",
+        "temperature_bit",
+        "comm_error_bit",
+        "arm_status",
+        "gripper_status_bit",
+        "corrupt_limits",
+        "silent_drift",
+        "stale_firmware_target",
+        "estop_button",
+        "camera_stop",
+        "tick_overrun_s",
+        "solver_fail",
+        "thread_panic",
+    ] {
+        assert!(results.iter().any(|r| r.name == format!("fault_{kind}")), "no scenario fault_{kind}");
+    }
 }
 
 #[test]

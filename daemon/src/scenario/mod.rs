@@ -31,15 +31,19 @@ use hvla_policy::observation::{CameraFrame, CameraId, Observation};
 use hvla_policy::runner::{MonoClock, PreparationStep, RunnerConfig};
 use hvla_safety::collision::CollisionScene;
 use hvla_safety::kinematics::JointLimits;
-use hvla_safety::supervisor::{OperatorCommand, Reason, State};
+use hvla_safety::supervisor::{ArmTag, OperatorCommand, Reason, State};
 
 use crate::config::Config;
 use crate::control::sim::SimRig;
+use crate::control::startup::StartupError;
 use crate::preparer::IkChunkPreparer;
 pub use file::{Expectation, PolicyKind, ScenarioError, ScenarioFile};
 use file::{OperatorAction, ScriptedChunk};
 use report::{Geometry, Measurements};
 pub use report::{Report, ReportEvent};
+
+/// When a start-up refusal is dated: during the start-up queries, before the first tick (t = 0).
+const STARTUP_QUERY_S: f64 = 0.0;
 
 /// The camera frames' rate and size in scenario mode.
 const FRAME_PERIOD_NS: u64 = 33_333_333;
@@ -194,7 +198,21 @@ pub fn run(file: &ScenarioFile, base_dir: &Path) -> Result<Report, ScenarioError
     let contact_config = ContactConfig { collision: config.collision.clone(), ..ContactConfig::default() };
     world.contact = Some(Box::new(CapsuleContact::new(&contact_config).map_err(|e| err("hil_mock contact", &e))?));
     let schedule = FaultSchedule::new(file.faults.clone()).map_err(|e| ScenarioError(e.to_string()))?;
-    let mut rig = SimRig::with_observations(&config, world, schedule).map_err(|e| err("start-up", &e))?;
+    let mut rig = match SimRig::with_observations(&config, world, schedule) {
+        Ok(rig) => rig,
+        // Start-up refusing to enable is an outcome the report describes (SPEC's `refuse_enable`), not an error
+        // of the scenario. Start-up queries take simulated time; the refusal is reported at its end.
+        Err(StartupError::Limits { arm, .. }) => {
+            return Ok(Report::refused("limits_invalid", Some(arm), STARTUP_QUERY_S));
+        }
+        Err(StartupError::MixedZeroVariants { .. }) => {
+            return Ok(Report::refused("zero_variant_mismatch", None, STARTUP_QUERY_S));
+        }
+        Err(StartupError::NoAnswer { arm, .. }) => {
+            return Ok(Report::refused("enable_timeout", Some(arm), STARTUP_QUERY_S));
+        }
+        Err(e) => return Err(err("start-up", &e)),
+    };
 
     let tick_hz = f64::from(config.control.tick_hz);
     let dt_s = 1.0 / tick_hz;
@@ -303,7 +321,10 @@ pub fn run(file: &ScenarioFile, base_dir: &Path) -> Result<Report, ScenarioError
                             Some(InFlight { due_ns: now_ns + latency_ns, t_trigger_ns: now_ns, observation: obs, raw });
                         rig.trigger.busy.store(true, Ordering::Relaxed);
                     }
-                    Err(_) => runner_rejections += 1,
+                    Err(e) => {
+                        runner_rejections += 1;
+                        m.rejection(e.reason(), ArmTag::None, now_ns);
+                    }
                 }
             }
         }
@@ -313,6 +334,7 @@ pub fn run(file: &ScenarioFile, base_dir: &Path) -> Result<Report, ScenarioError
             chunks_received += 1;
             let Some(observation) = scripted_observation(&mut rig, at(c.t_obs_s), now_ns, &cam_T_base) else {
                 runner_rejections += 1;
+                m.rejection("camera_lost", ArmTag::None, now_ns);
                 continue;
             };
             let raw = scripted_raw(c, observation.obs_id, config.policy.action_hz);
@@ -321,7 +343,11 @@ pub fn run(file: &ScenarioFile, base_dir: &Path) -> Result<Report, ScenarioError
                 Ok(p) => {
                     rig.publish(&p);
                 }
-                Err(_) => runner_rejections += 1,
+                Err(e) => {
+                    runner_rejections += 1;
+                    tracing::debug!(t_s, "chunk rejected: {e}");
+                    m.rejection(e.reason(), rejection_arm(&e), now_ns);
+                }
             }
         }
         if let Some(f) = in_flight.take_if(|f| f.due_ns <= now_ns) {
@@ -331,7 +357,11 @@ pub fn run(file: &ScenarioFile, base_dir: &Path) -> Result<Report, ScenarioError
                 Ok(p) => {
                     rig.publish(&p);
                 }
-                Err(_) => runner_rejections += 1,
+                Err(e) => {
+                    runner_rejections += 1;
+                    tracing::debug!(t_s, "chunk rejected: {e}");
+                    m.rejection(e.reason(), rejection_arm(&e), now_ns);
+                }
             }
         }
 
@@ -363,6 +393,9 @@ pub fn run(file: &ScenarioFile, base_dir: &Path) -> Result<Report, ScenarioError
         for e in &events {
             let detected_t_s = e.t_ns.saturating_sub(t0_ns) as f64 * 1e-9;
             m.event(e, injected_at(file, &operator_times, e.reason, detected_t_s), &rec);
+        }
+        if let Some(reason) = rec.chunk_rejection {
+            m.rejection(reason, ArmTag::None, rec.t_ns);
         }
         let measured = measured_q(&rig);
         m.tick(&rec, &mut geometry, &measured, compute_ns);
@@ -411,6 +444,19 @@ pub fn run(file: &ScenarioFile, base_dir: &Path) -> Result<Report, ScenarioError
         tracking_error_rms_m: m.tracking_rms_m(),
         tick_compute_p99_s: m.compute_p99_s(),
     })
+}
+
+/// The arm a preparation rejection names, if it names one.
+fn rejection_arm(e: &hvla_policy::runner::RunnerError) -> ArmTag {
+    use hvla_policy::prepare::PrepareRejection as R;
+    match e {
+        hvla_policy::runner::RunnerError::Rejected(R::IkUnreachable { arm, .. } | R::IkBranchJump { arm, .. })
+        | hvla_policy::runner::RunnerError::PreparerInvalid { arm, .. } => match arm {
+            hvla_policy::Arm::Left => ArmTag::Left,
+            hvla_policy::Arm::Right => ArmTag::Right,
+        },
+        _ => ArmTag::None,
+    }
 }
 
 fn prepare(

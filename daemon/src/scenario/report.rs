@@ -60,6 +60,51 @@ pub struct Report {
     pub tick_compute_p99_s: f64,
 }
 
+impl Report {
+    /// The report of a run whose start-up refused to enable (nothing was ever commanded): no ticks, the one
+    /// `refuse_enable` event, distances unmeasured (infinite, written as JSON null).
+    pub fn refused(reason: &'static str, arm: Option<&'static str>, detected_t_s: f64) -> Report {
+        Report {
+            ticks: 0,
+            deadline_misses: 0,
+            final_state: State::Disabled.as_str(),
+            events: vec![ReportEvent {
+                t_s: Some(0.0),
+                detected_t_s: round_s(detected_t_s),
+                arm,
+                reason,
+                action: "refuse_enable",
+                stop_latency_s: None,
+                stop_decel_latency_s: None,
+            }],
+            chunks_received: 0,
+            chunks_rejected: 0,
+            starved_ticks: 0,
+            projected_ticks: 0,
+            accel_relaxed_ticks: 0,
+            jerk_relaxed_ticks: 0,
+            collision_rows_overflow_ticks: 0,
+            max_joint_velocity_rad_s: 0.0,
+            max_joint_accel_rad_s2: 0.0,
+            max_joint_jerk_rad_s3: 0.0,
+            max_projected_jerk_rad_s3: 0.0,
+            max_seam_jerk_rad_s3: 0.0,
+            max_seam_cartesian_jump_m: 0.0,
+            joint_limit_violations: 0,
+            min_arm_arm_distance_m: f64::INFINITY,
+            min_arm_table_distance_m: f64::INFINITY,
+            min_workspace_margin_m: f64::INFINITY,
+            min_measured_arm_arm_distance_m: f64::INFINITY,
+            min_measured_arm_table_distance_m: f64::INFINITY,
+            min_measured_workspace_margin_m: f64::INFINITY,
+            collisions: 0,
+            nonfinite_commands: 0,
+            tracking_error_rms_m: 0.0,
+            tick_compute_p99_s: 0.0,
+        }
+    }
+}
+
 /// Minimum surface distance per report class at one configuration.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ClassDistances {
@@ -155,6 +200,7 @@ pub struct Measurements {
     tracking_sq_sum: f64,
     tracking_n: u64,
     compute_ns: Vec<u64>,
+    rejections: Vec<ReportEvent>,
 }
 
 /// Motions in which a command stream goes to the arms (the jerk of anything else is not a trajectory's).
@@ -187,6 +233,7 @@ impl Measurements {
             tracking_sq_sum: 0.0,
             tracking_n: 0,
             compute_ns: Vec::new(),
+            rejections: Vec::new(),
         }
     }
 
@@ -228,6 +275,19 @@ impl Measurements {
         if e.stop_latency_s.is_some() && e.decel_latency_s.is_some() {
             e.open = false;
         }
+    }
+
+    /// A chunk the runner's preparation or the executor refused (action `reject_chunk`).
+    pub fn rejection(&mut self, reason: &'static str, arm: ArmTag, t_ns: u64) {
+        self.rejections.push(ReportEvent {
+            t_s: None,
+            detected_t_s: round_s(self.t_s(t_ns)),
+            arm: arm_name(arm),
+            reason,
+            action: "reject_chunk",
+            stop_latency_s: None,
+            stop_decel_latency_s: None,
+        });
     }
 
     /// One tick: what was commanded, measured, and how long it took (wall clock).
@@ -308,9 +368,11 @@ impl Measurements {
         self.prev = Some(*rec);
     }
 
-    /// The events as the report lists them.
+    /// The events as the report lists them, by detection time (supervisor events before chunk rejections of the
+    /// same tick).
     pub fn report_events(&self) -> Vec<ReportEvent> {
-        self.events
+        let mut out: Vec<ReportEvent> = self
+            .events
             .iter()
             .map(|e| ReportEvent {
                 t_s: e.injected_t_s.map(round_s),
@@ -321,7 +383,10 @@ impl Measurements {
                 stop_latency_s: e.stop_latency_s.map(round_s),
                 stop_decel_latency_s: e.decel_latency_s.map(round_s),
             })
-            .collect()
+            .collect();
+        out.extend(self.rejections.iter().cloned());
+        out.sort_by(|a, b| a.detected_t_s.total_cmp(&b.detected_t_s));
+        out
     }
 
     pub fn tracking_rms_m(&self) -> f64 {
