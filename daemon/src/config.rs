@@ -311,6 +311,17 @@ impl Config {
         }
     }
 
+    /// The compiled-in default with `overrides` merged over it table by table (a scenario's inline `[world]`
+    /// config: `[world.inline.executor] speed_scale = 0.5` changes that key and keeps every other default).
+    pub fn default_in_process_with(overrides: &toml::Table) -> Result<Config, ConfigError> {
+        let path = Path::new("scenario [world.inline] over assets/config/hvla.toml");
+        let mut table: toml::Table = parse_toml(DEFAULT_CONFIG_TOML, path)?;
+        merge_tables(&mut table, overrides);
+        let text = toml::to_string(&table)
+            .map_err(|e| ConfigError::Parse { path: path.to_path_buf(), message: e.to_string() })?;
+        Config::resolve(&text, path, &Includes::CompiledIn)
+    }
+
     fn resolve(text: &str, path: &Path, includes: &Includes) -> Result<Config, ConfigError> {
         let file: MainFile = parse_toml(text, path)?;
         // What the file writes (not what serde defaulted): for the values with two homes.
@@ -516,6 +527,18 @@ impl Config {
         match &self.kinematics.urdf_path {
             Some(path) => ArmModel::from_urdf_file(path, variant, &kinematics),
             None => ArmModel::from_urdf_str(BUNDLED_URDF, variant, &kinematics),
+        }
+    }
+}
+
+/// Merges `over` into `base`: tables recursively, every other value replaced.
+fn merge_tables(base: &mut toml::Table, over: &toml::Table) {
+    for (key, value) in over {
+        match (base.get_mut(key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge_tables(b, o),
+            _ => {
+                base.insert(key.clone(), value.clone());
+            }
         }
     }
 }

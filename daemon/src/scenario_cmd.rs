@@ -72,12 +72,9 @@ pub fn run(args: &ScenarioArgs) -> ExitCode {
         let Some(expect) = &file.expect else {
             return fail(format!("{} has no [expect] to check", path.display()));
         };
-        let config = match &file.world.config {
-            Some(p) => match crate::config::Config::load(&base.join(p)) {
-                Ok(c) => c,
-                Err(e) => return fail(e),
-            },
-            None => crate::config::Config::default_in_process(),
+        let config = match file.config(base) {
+            Ok(c) => c,
+            Err(e) => return fail(e),
         };
         let failures = scenario::expect::check(expect, &report, &scenario::expect::Thresholds::of(&config));
         if !failures.is_empty() {

@@ -41,6 +41,9 @@ pub struct ScenarioFile {
 #[serde(deny_unknown_fields)]
 pub struct WorldSection {
     pub config: Option<PathBuf>,
+    /// Or the config inline, merged over the compiled-in default: `[world.inline.executor]` `speed_scale = 0.5`.
+    #[serde(default)]
+    pub inline: Option<toml::Table>,
     #[serde(default)]
     pub initial: Option<InitialPose>,
 }
@@ -230,6 +233,17 @@ impl std::fmt::Display for ScenarioError {
 impl std::error::Error for ScenarioError {}
 
 impl ScenarioFile {
+    /// The daemon config the scenario runs with: `world.config` (relative to `base_dir`), `world.inline` over the
+    /// compiled-in default, or the default.
+    pub fn config(&self, base_dir: &Path) -> Result<crate::config::Config, ScenarioError> {
+        let config = match (&self.world.config, &self.world.inline) {
+            (Some(p), _) => crate::config::Config::load(&base_dir.join(p)),
+            (None, Some(t)) => crate::config::Config::default_in_process_with(t),
+            (None, None) => Ok(crate::config::Config::default_in_process()),
+        };
+        config.map_err(|e| ScenarioError(format!("[world]: {e}")))
+    }
+
     /// Reads and checks `path`.
     pub fn load(path: &Path) -> Result<ScenarioFile, ScenarioError> {
         let text = std::fs::read_to_string(path)
@@ -247,6 +261,9 @@ impl ScenarioFile {
 
     fn validate(&self) -> Result<(), ScenarioError> {
         let bad = |key: String, why: String| Err(ScenarioError(format!("{key} is not allowed: {why}")));
+        if self.world.config.is_some() && self.world.inline.is_some() {
+            return bad("world.inline".into(), "give world.config (a file) or world.inline (tables), not both".into());
+        }
         if !(self.duration_s.is_finite() && self.duration_s > 0.0 && self.duration_s <= 600.0) {
             return bad(format!("duration_s = {}", self.duration_s), "expected 0 < duration_s ≤ 600".into());
         }

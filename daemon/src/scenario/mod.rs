@@ -33,7 +33,6 @@ use hvla_safety::collision::CollisionScene;
 use hvla_safety::kinematics::JointLimits;
 use hvla_safety::supervisor::{ArmTag, OperatorCommand, Reason, State};
 
-use crate::config::Config;
 use crate::control::sim::SimRig;
 use crate::control::startup::StartupError;
 use crate::preparer::IkChunkPreparer;
@@ -92,10 +91,7 @@ pub fn run_library(dir: &Path) -> Result<Vec<LibraryResult>, ScenarioError> {
         let file = ScenarioFile::load(&path)?;
         let base = path.parent().unwrap_or(Path::new("."));
         let report = run(&file, base).map_err(|e| ScenarioError(format!("{}: {e}", path.display())))?;
-        let config = match &file.world.config {
-            Some(p) => Config::load(&base.join(p)).map_err(|e| ScenarioError(e.to_string()))?,
-            None => Config::default_in_process(),
-        };
+        let config = file.config(base)?;
         let (failures, why_not) = match &file.expect {
             Some(x) => (expect::check(x, &report, &expect::Thresholds::of(&config)), x.why_not.clone()),
             None => (Vec::new(), String::new()),
@@ -178,10 +174,7 @@ pub fn safety_md(results: &[LibraryResult], command: &str) -> String {
 /// Runs `file` (relative paths from `base_dir`) and returns its report.
 pub fn run(file: &ScenarioFile, base_dir: &Path) -> Result<Report, ScenarioError> {
     let err = |what: &str, e: &dyn std::fmt::Display| ScenarioError(format!("{what}: {e}"));
-    let config = match &file.world.config {
-        Some(p) => Config::load(&base_dir.join(p)).map_err(|e| err("world.config", &e))?,
-        None => Config::default_in_process(),
-    };
+    let config = file.config(base_dir)?;
     if !config.in_process() {
         return Err(ScenarioError(
             "world.config: a scenario runs against the in-process simulated arms; its buses must be mem:left and \
