@@ -136,6 +136,51 @@ pub struct NormalizationSpec {
 pub struct ConditionBlock {
     pub name: String,
     pub width: usize,
+    /// How the block is computed inside the heads; absent for a feature passed in as is
+    /// (`cognition`, `dino_cls`). Needed by the embedded heads (`policy::hvla`), which check it
+    /// against the tensor shapes; the paper fixes only some widths and no activation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub encoder: Option<EncoderSpec>,
+}
+
+/// The activation between the layers of a conditioning MLP.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    /// `x·σ(x)` (`nn.SiLU`).
+    Silu,
+    /// The exact, erf-based GELU (`nn.GELU()`).
+    Gelu,
+    /// The tanh approximation (`nn.GELU(approximate="tanh")`).
+    GeluTanh,
+    Relu,
+}
+
+/// How a condition block is computed from the observation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum EncoderSpec {
+    /// `nn.Sequential(Linear, act, Linear, …)`: `widths` = [input, hidden…, output]; tensors
+    /// `{head}.encoders.{block}.{2i}.weight|bias`. The input is fixed by the block's name:
+    /// `state_mlp` 14 (normalized state), `state_key_action_mlp` 28 ([state, key-action],
+    /// normalized), `wrist_mask_mlp` 2.
+    Mlp { widths: Vec<usize>, activation: Activation },
+    /// One wrist view (`wrist_left` / `wrist_right`): the view's fused patch features
+    /// (`feature_width` each) mean-pooled, then `Linear(feature_width → width)` from tensors
+    /// `{head}.encoders.{weights}.weight|bias` (the same `weights` name for both views = shared),
+    /// then multiplied by the view's mask bit (a missing view is zero-filled and gives zeros).
+    WristProjector { feature_width: usize, weights: String },
+}
+
+/// A head's DiT size (`hvla-model.md` section 1.2). The head count cannot be read from tensor
+/// shapes, so the contract names it; hidden and depth are checked against the weights.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DitSpec {
+    pub hidden: usize,
+    pub depth: usize,
+    pub num_heads: usize,
+    pub mlp_ratio: usize,
 }
 
 /// One diffusion head's sampling settings and condition layout.
@@ -150,6 +195,9 @@ pub struct HeadSpec {
     /// Shape of the learned `z_embedder.uncondition` tensor: `[1, width of the first block]`
     /// (only the cognition part is nulled) or `[1, total width]` (the whole condition is nulled).
     pub uncondition_shape: [usize; 2],
+    /// The DiT's size; needed by the embedded heads only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dit: Option<DitSpec>,
 }
 
 impl HeadSpec {
@@ -220,11 +268,13 @@ pub const ASSUMPTION_KEYS: &[&str] = &[
     "heads.key_action_model.cfg_scale",
     "heads.key_action_model.condition",
     "heads.key_action_model.uncondition_shape",
+    "heads.key_action_model.dit",
     "heads.motion_planning_model",
     "heads.motion_planning_model.ddim_steps",
     "heads.motion_planning_model.cfg_scale",
     "heads.motion_planning_model.condition",
     "heads.motion_planning_model.uncondition_shape",
+    "heads.motion_planning_model.dit",
 ];
 
 /// Where a deployment fact came from.
@@ -464,6 +514,38 @@ impl ModelContract {
             for b in &head.condition {
                 if b.width == 0 || b.name.is_empty() {
                     problems.push(format!("{name}.condition block {:?} needs a name and a positive width", b.name));
+                }
+                match &b.encoder {
+                    Some(EncoderSpec::Mlp { widths, .. }) => {
+                        if widths.len() < 2 || widths.contains(&0) || widths.last() != Some(&b.width) {
+                            problems.push(format!(
+                                "{name}.condition block {:?}: encoder widths {widths:?} must be at least [input, output], \
+                                 all positive, ending at the block width {}",
+                                b.name, b.width
+                            ));
+                        }
+                    }
+                    Some(EncoderSpec::WristProjector { feature_width, weights }) => {
+                        if *feature_width == 0 || weights.is_empty() {
+                            problems.push(format!(
+                                "{name}.condition block {:?}: the wrist projector needs a positive feature_width and a weights name",
+                                b.name
+                            ));
+                        }
+                    }
+                    None => {}
+                }
+            }
+            if let Some(dit) = head.dit {
+                if dit.hidden == 0
+                    || dit.depth == 0
+                    || dit.num_heads == 0
+                    || dit.mlp_ratio == 0
+                    || dit.hidden % dit.num_heads != 0
+                {
+                    problems.push(format!(
+                        "{name}.dit = {dit:?}: every size must be positive and hidden a multiple of num_heads"
+                    ));
                 }
             }
             let total = head.condition_width();

@@ -18,6 +18,8 @@
 //! - [`latency`]: p50/p95 over the last queries, cold start excluded.
 //! - [`runner`]: the policy runner thread (trigger, observe, infer, validate, prepare, hand off).
 //! - [`backends`]: the model-free backends `replay` and `demo`.
+//! - `hvla` (feature `heads`, on by default): the embedded H-VLA heads in candle (KAM, MPM,
+//!   DDIM with CFG, the adaptive ensemble).
 
 // Frame names keep their capital T (`cam_T_base`, `base_T_ee`): the house convention, read a_T_b.
 #![allow(non_snake_case)]
@@ -28,6 +30,8 @@ pub mod chunk;
 pub mod contract;
 pub mod frames;
 pub mod handoff;
+#[cfg(feature = "heads")]
+pub mod hvla;
 pub mod labels;
 pub mod latency;
 pub mod normalize;
