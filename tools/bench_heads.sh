@@ -17,7 +17,7 @@ export RAYON_NUM_THREADS=$THREADS CANDLE_NUM_THREADS=$THREADS OMP_NUM_THREADS=$T
 cargo build --release -p hvla-policy --bench heads -j 2 >&2
 BIN=$(cargo bench -p hvla-policy --bench heads --no-run --message-format=json 2>/dev/null \
     | "$PY" -c 'import json,sys; print([m["executable"] for m in map(json.loads, sys.stdin) if m.get("executable") and m["target"]["name"] == "heads"][-1])')
-echo "host: $(nproc) cpus, load $(cut -d' ' -f1-3 /proc/loadavg), threads $THREADS, $RUNS runs" >&2
+echo "host: $(nproc --all) cpus, load $(cut -d' ' -f1-3 /proc/loadavg), threads $THREADS, $RUNS runs" >&2
 RUST=$(HVLA_BENCH_RUNS=$RUNS "$BIN")
 TORCH=$("$PY" tools/hvla_heads_reference.py bench --threads "$THREADS" --runs "$RUNS")
 "$PY" - "$RUST" "$TORCH" <<'PYEOF'

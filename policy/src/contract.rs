@@ -516,37 +516,36 @@ impl ModelContract {
                     problems.push(format!("{name}.condition block {:?} needs a name and a positive width", b.name));
                 }
                 match &b.encoder {
-                    Some(EncoderSpec::Mlp { widths, .. }) => {
-                        if widths.len() < 2 || widths.contains(&0) || widths.last() != Some(&b.width) {
-                            problems.push(format!(
-                                "{name}.condition block {:?}: encoder widths {widths:?} must be at least [input, output], \
-                                 all positive, ending at the block width {}",
-                                b.name, b.width
-                            ));
-                        }
+                    Some(EncoderSpec::Mlp { widths, .. })
+                        if widths.len() < 2 || widths.contains(&0) || widths.last() != Some(&b.width) =>
+                    {
+                        problems.push(format!(
+                            "{name}.condition block {:?}: encoder widths {widths:?} must be at least [input, output], \
+                             all positive, ending at the block width {}",
+                            b.name, b.width
+                        ));
                     }
-                    Some(EncoderSpec::WristProjector { feature_width, weights }) => {
-                        if *feature_width == 0 || weights.is_empty() {
-                            problems.push(format!(
-                                "{name}.condition block {:?}: the wrist projector needs a positive feature_width and a weights name",
-                                b.name
-                            ));
-                        }
+                    Some(EncoderSpec::WristProjector { feature_width, weights })
+                        if *feature_width == 0 || weights.is_empty() =>
+                    {
+                        problems.push(format!(
+                            "{name}.condition block {:?}: the wrist projector needs a positive feature_width and a weights name",
+                            b.name
+                        ));
                     }
-                    None => {}
+                    _ => {}
                 }
             }
-            if let Some(dit) = head.dit {
-                if dit.hidden == 0
+            if let Some(dit) = head.dit
+                && (dit.hidden == 0
                     || dit.depth == 0
                     || dit.num_heads == 0
                     || dit.mlp_ratio == 0
-                    || dit.hidden % dit.num_heads != 0
-                {
-                    problems.push(format!(
-                        "{name}.dit = {dit:?}: every size must be positive and hidden a multiple of num_heads"
-                    ));
-                }
+                    || dit.hidden % dit.num_heads != 0)
+            {
+                problems.push(format!(
+                    "{name}.dit = {dit:?}: every size must be positive and hidden a multiple of num_heads"
+                ));
             }
             let total = head.condition_width();
             let first = head.condition.first().map_or(0, |b| b.width);

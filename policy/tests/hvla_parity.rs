@@ -338,6 +338,14 @@ fn weights_that_disagree_with_the_contract_are_refused() {
     no_dit.heads.motion_planning_model.dit = None;
     let e = HvlaHeads::from_contract(&no_dit, &mut weights(), Engine::Cpu).unwrap_err();
     assert!(e.to_string().contains("heads.motion_planning_model.dit is missing"), "{e}");
+    let mut bad_mlp = k.clone();
+    if let Some(hvla_policy::contract::EncoderSpec::Mlp { widths, .. }) =
+        &mut bad_mlp.heads.key_action_model.condition[1].encoder
+    {
+        widths[2] = 17;
+    }
+    let e = HvlaHeads::from_contract(&bad_mlp, &mut weights(), Engine::Cpu).unwrap_err();
+    assert!(e.to_string().contains("encoder widths [14, 32, 17]"), "{e}");
     // The unused history_embedder of CogACT checkpoints is accepted.
     let h = HvlaHeads::from_contract(&k, &mut weights(), Engine::Cpu).unwrap();
     assert!(h.mpm.uses_cfg());

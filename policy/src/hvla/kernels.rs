@@ -18,7 +18,7 @@ pub const MR: usize = 6;
 pub const KC: usize = 512;
 
 /// √(2/π)·2: tanh(u) = 2σ(2u) − 1, so ½x(1 + tanh(u)) = x·σ(2u).
-const GELU_2C: f32 = 1.595_769_1;
+const GELU_2C: f32 = 1.595_769;
 const GELU_A: f32 = 0.044715;
 
 /// What happens to a finished output tile before it is stored.
@@ -93,7 +93,7 @@ impl PackedLinear {
     /// The same sums without SIMD (also the parity reference for the SIMD kernel).
     pub fn forward_portable(&self, x: &[f32], m: usize, out: &mut [f32], epilogue: Epilogue<'_>) {
         let (n_out, k_in) = (self.n_out, self.k_in);
-        let mut acc = vec![0.0f32; NR];
+        let mut acc = [0.0f32; NR];
         for row in 0..m {
             for p in 0..self.panels {
                 acc.iter_mut().for_each(|a| *a = 0.0);
@@ -144,7 +144,7 @@ pub fn exp_f32(x: f32) -> f32 {
     p = p * r + 8.333_452e-3;
     p = p * r + 4.166_579_6e-2;
     p = p * r + 1.666_666_5e-1;
-    p = p * r + 5.000_000_1e-1;
+    p = p * r + 0.5;
     let y = p * r * r + r + 1.0;
     y * f32::from_bits(((n as i32 + 127) as u32) << 23)
 }
@@ -368,7 +368,7 @@ mod x86 {
             _mm256_mul_ps(n, _mm256_set1_ps(2.121_944_4e-4)),
         );
         let mut p = _mm256_set1_ps(1.987_569_1e-4);
-        for c in [1.398_199_9e-3, 8.333_452e-3, 4.166_579_6e-2, 1.666_666_5e-1, 5.000_000_1e-1] {
+        for c in [1.398_199_9e-3, 8.333_452e-3, 4.166_579_6e-2, 1.666_666_5e-1, 0.5] {
             p = _mm256_add_ps(_mm256_mul_ps(p, r), _mm256_set1_ps(c));
         }
         let y = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(_mm256_mul_ps(p, r), r), r), _mm256_set1_ps(1.0));
