@@ -300,11 +300,12 @@ impl Head {
         Ok(z)
     }
 
-    /// The null condition for `z`: the learned vector in place of the first block, or of all.
+    /// The null condition for `z` (`cond_dim` values): the learned vector in place of the first
+    /// block, or of the whole condition, as its shape says.
     pub fn uncondition(&self, z: &[f32]) -> Vec<f32> {
         let u = self.dit.uncondition();
         let mut out = u.to_vec();
-        out.extend_from_slice(&z[u.len()..]);
+        out.extend_from_slice(z.get(u.len()..).unwrap_or_default());
         out
     }
 
