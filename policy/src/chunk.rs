@@ -5,6 +5,7 @@ use core::fmt;
 use serde::{Deserialize, Serialize};
 
 use crate::action::integrate_deltas;
+use crate::backends::remote::RemoteError;
 use crate::observation::{JointState, Observation};
 use crate::{CHUNK_STEPS, DualVector};
 
@@ -84,6 +85,8 @@ pub enum BackendError {
     Exhausted { backend: String, chunks: usize },
     /// The backend cannot answer this observation (a named reason and what to do).
     Failed { backend: String, message: String },
+    /// The remote backend's failures, each with its own reason ([`RemoteError::reason`]).
+    Remote(RemoteError),
 }
 
 impl BackendError {
@@ -92,6 +95,7 @@ impl BackendError {
         match self {
             BackendError::Exhausted { .. } => "backend_exhausted",
             BackendError::Failed { .. } => "backend_error",
+            BackendError::Remote(e) => e.reason(),
         }
     }
 }
@@ -104,6 +108,7 @@ impl fmt::Display for BackendError {
                 "{backend}: all {chunks} chunks have been played; the arms hold. Set looping, or record a longer file"
             ),
             BackendError::Failed { backend, message } => write!(f, "{backend}: {message}"),
+            BackendError::Remote(e) => write!(f, "remote: {e}"),
         }
     }
 }

@@ -17,7 +17,7 @@
 //! - [`handoff`]: the lock-free, allocation-free hand-off of the prepared chunk to the control thread.
 //! - [`latency`]: p50/p95 over the last queries, cold start excluded.
 //! - [`runner`]: the policy runner thread (trigger, observe, infer, validate, prepare, hand off).
-//! - [`backends`]: the model-free backends `replay` and `demo`.
+//! - [`backends`]: `replay` and `demo` (no model), and `remote` (an openpi websocket policy server).
 
 // Frame names keep their capital T (`cam_T_base`, `base_T_ee`): the house convention, read a_T_b.
 #![allow(non_snake_case)]
