@@ -12,6 +12,7 @@
 //! - [`labels`]: key-action labels from gripper transitions, per arm, per episode.
 //! - [`observation`]: camera frames, joint state and the [`observation::Observation`] handed to a backend.
 //! - [`frames`]: the frame store and the observation builder (state interpolated at t_obs).
+//! - [`backbone`]: the [`backbone::Backbone`] trait (observation → f_cog, f_cls, wrist features) and the test backbone.
 //! - [`chunk`]: the backend's raw reply, the validated [`chunk::Chunk`], the [`chunk::PolicyBackend`] trait.
 //! - [`prepare`]: chunk validation, pose targets in the base frame, the [`prepare::ChunkPreparer`] trait.
 //! - [`handoff`]: the lock-free, allocation-free hand-off of the prepared chunk to the control thread.
@@ -23,6 +24,7 @@
 #![allow(non_snake_case)]
 
 pub mod action;
+pub mod backbone;
 pub mod backends;
 pub mod chunk;
 pub mod contract;
