@@ -26,6 +26,7 @@ use hvla_hil_mock::camera::{SyntheticCamera, SyntheticSceneConfig};
 use hvla_hil_mock::faults::FaultSchedule;
 use hvla_hil_mock::world::World;
 use hvla_policy::backends::demo::{BusKind, DemoBackend, DemoPhase};
+use hvla_policy::backends::remote::RemoteBackend;
 use hvla_policy::backends::replay::ReplayBackend;
 use hvla_policy::chunk::{BackendError, PolicyBackend, RawChunk};
 use hvla_policy::frames::{FrameStore, ObservationBuilder, ObservationConfig, state_sample_channel};
@@ -303,6 +304,12 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
             let path =
                 config.policy.replay_path.as_deref().ok_or("policy.replay_path is not set (backend = replay)")?;
             Box::new(ReplayBackend::from_path(path, config.policy.replay_loop).map_err(|e| e.to_string())?)
+        }
+        BackendKind::Remote => {
+            let mut remote = RemoteBackend::new(config.policy.remote.remote_config()).map_err(|e| e.to_string())?;
+            // Connect before the arms move, so an absent server is a start-up error with its reason.
+            remote.connect().map_err(|e| e.to_string())?;
+            Box::new(remote)
         }
     };
     let mut runner_config = RunnerConfig::new(config.policy.validation_limits(config.gripper.threshold), cam_T_base);

@@ -468,8 +468,18 @@ fn buses_policy_and_mock_are_checked_by_key() {
     assert!(problem_at(&p, "policy.replay_path").contains("policy.backend = \"replay\""), "{p:#?}");
     let p = problems(load_with("[policy]\nbackend = \"replay\"\nreplay_path = \"chunks.jsonl\"\n"));
     assert!(problem_at(&p, "policy.replay_path").contains("cannot read"), "{p:#?}");
-    let e = load_with("[policy]\nbackend = \"remote\"\n").unwrap_err();
-    assert!(matches!(&e, ConfigError::Parse { message, .. } if message.contains("unknown variant `remote`")), "{e}");
+    let e = load_with("[policy]\nbackend = \"embedded\"\n").unwrap_err();
+    assert!(matches!(&e, ConfigError::Parse { message, .. } if message.contains("unknown variant `embedded`")), "{e}");
+    let remote = load_with("[policy]\nbackend = \"remote\"\n").unwrap();
+    assert_eq!(remote.policy.remote.remote_config(), hvla_policy::backends::remote::RemoteConfig::default());
+    let p = problems(load_with(
+        "[policy]\nbackend = \"remote\"\nbackend_timeout_s = 2.0\n[policy.remote]\nurl = \"ws://192.0.2.1:8000\"\n",
+    ));
+    assert!(problem_at(&p, "policy.remote.url").contains("not a loopback address"), "{p:#?}");
+    assert!(
+        problem_at(&p, "policy.backend_timeout_s").contains("connect_timeout_s + request_timeout_s = 4 s"),
+        "{p:#?}"
+    );
 
     let p = problems(load_with(
         "[mock]\nfirmware = \"V1\"\n[mock.right]\ninitial_q_rad = [0.0, -0.5, 0.0, 0.0, 0.0, 0.0]\n",

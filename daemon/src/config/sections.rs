@@ -446,13 +446,15 @@ pub enum BackendKind {
     Demo,
     /// Chunks from a JSON-lines file (`replay_path`).
     Replay,
+    /// A policy server speaking openpi's websocket protocol (`[policy.remote]`).
+    Remote,
 }
 
 /// `[policy]`: the backend, its rate and prompt, and what `hvla check` verifies about it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PolicyConfig {
-    /// `demo` or `replay`.
+    /// `demo`, `replay` or `remote`.
     pub backend: BackendKind,
     /// The replay file (JSON lines, one chunk per line); a relative path is relative to the config file.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -482,6 +484,98 @@ pub struct PolicyConfig {
     pub gimbal_margin_rad: f64,
     /// `[policy.demo]`: the demo backend's script.
     pub demo: DemoScript,
+    /// `[policy.remote]`: the policy server (backend = "remote").
+    pub remote: RemoteSection,
+}
+
+/// `[policy.remote]`: where the openpi policy server is and how long to wait for it
+/// (`hvla_policy::backends::remote`). One query blocks at most connect + request timeout, which must stay
+/// under `policy.backend_timeout_s` so that each failure is reported by name.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RemoteSection {
+    /// `ws://host:port[/path]` (no TLS); loopback unless `allow_non_loopback`.
+    pub url: String,
+    /// Allow a policy server on another machine (observations carry camera images).
+    pub allow_non_loopback: bool,
+    /// TCP connect + handshake + the server's metadata, s.
+    pub connect_timeout_s: f64,
+    /// Sending one observation and receiving its chunk, s.
+    pub request_timeout_s: f64,
+    /// Largest message accepted from the server, bytes (a reply is about 1 KiB).
+    pub max_message_bytes: usize,
+    /// The wait after a failed connect, s; doubles per failure up to `backoff_max_s`.
+    pub backoff_initial_s: f64,
+    pub backoff_max_s: f64,
+}
+
+impl Default for RemoteSection {
+    fn default() -> Self {
+        let d = hvla_policy::backends::remote::RemoteConfig::default();
+        RemoteSection {
+            url: d.url,
+            allow_non_loopback: d.allow_non_loopback,
+            connect_timeout_s: d.connect_timeout.as_secs_f64(),
+            request_timeout_s: d.request_timeout.as_secs_f64(),
+            max_message_bytes: d.max_message_bytes,
+            backoff_initial_s: d.backoff_initial.as_secs_f64(),
+            backoff_max_s: d.backoff_max.as_secs_f64(),
+        }
+    }
+}
+
+impl RemoteSection {
+    /// The remote backend's settings (the schema's image size).
+    pub fn remote_config(&self) -> hvla_policy::backends::remote::RemoteConfig {
+        hvla_policy::backends::remote::RemoteConfig {
+            url: self.url.clone(),
+            allow_non_loopback: self.allow_non_loopback,
+            connect_timeout: duration_s(self.connect_timeout_s),
+            request_timeout: duration_s(self.request_timeout_s),
+            max_message_bytes: self.max_message_bytes,
+            backoff_initial: duration_s(self.backoff_initial_s),
+            backoff_max: duration_s(self.backoff_max_s),
+            ..hvla_policy::backends::remote::RemoteConfig::default()
+        }
+    }
+
+    fn validate(&self, backend_timeout_s: f64, problems: &mut Problems) {
+        for (key, value) in [
+            ("policy.remote.connect_timeout_s", self.connect_timeout_s),
+            ("policy.remote.request_timeout_s", self.request_timeout_s),
+            ("policy.remote.backoff_initial_s", self.backoff_initial_s),
+        ] {
+            need(problems, key, value, value > 0.0, "a positive number of seconds");
+        }
+        need(
+            problems,
+            "policy.remote.backoff_max_s",
+            self.backoff_max_s,
+            self.backoff_max_s >= self.backoff_initial_s,
+            "a number of seconds ≥ policy.remote.backoff_initial_s",
+        );
+        need(
+            problems,
+            "policy.remote.max_message_bytes",
+            self.max_message_bytes as f64,
+            self.max_message_bytes >= 1024,
+            "at least 1024 bytes (one reply is about 1 KiB; default 1048576)",
+        );
+        let worst_s = self.connect_timeout_s + self.request_timeout_s;
+        need(
+            problems,
+            "policy.backend_timeout_s",
+            backend_timeout_s,
+            backend_timeout_s > worst_s,
+            &format!(
+                "more than policy.remote.connect_timeout_s + request_timeout_s = {worst_s} s, so a slow or absent \
+                 server is reported by name"
+            ),
+        );
+        if let Err(detail) = hvla_policy::backends::remote::WsUrl::parse(&self.url, self.allow_non_loopback) {
+            problems.push(ConfigKeyError::new("policy.remote.url", format!("\"{}\"", self.url), detail));
+        }
+    }
 }
 
 /// `[policy.demo]`: where the demo script goes, in the third-person camera's frame (OpenCV axes: x right, y down,
@@ -544,6 +638,7 @@ impl Default for PolicyConfig {
             max_step_rot_rad: limits.max_step_rot_rad,
             gimbal_margin_rad: limits.gimbal_margin_rad,
             demo: DemoScript::default(),
+            remote: RemoteSection::default(),
         }
     }
 }
@@ -604,6 +699,9 @@ impl PolicyConfig {
             self.gimbal_margin_rad >= 0.0 && self.gimbal_margin_rad < std::f64::consts::FRAC_PI_2,
             "an angle in rad from 0 to below π/2 (default 0.1)",
         );
+        if self.backend == BackendKind::Remote {
+            self.remote.validate(self.backend_timeout_s, problems);
+        }
         if self.backend == BackendKind::Replay && self.replay_path.is_none() {
             problems.push(ConfigKeyError::new(
                 "policy.replay_path",
