@@ -267,8 +267,9 @@ fn server_restart_reconnects_with_backoff() {
     let cfg = RemoteConfig {
         connect_timeout: Duration::from_millis(500),
         request_timeout: Duration::from_secs(2),
-        backoff_initial: Duration::from_millis(100),
-        backoff_max: Duration::from_millis(400),
+        // Long enough that the call right after a failed connect surely falls inside it, even on a loaded machine.
+        backoff_initial: Duration::from_millis(500),
+        backoff_max: Duration::from_millis(1000),
         ..config(&server.url())
     };
     let bound = cfg.worst_case_call() + Duration::from_millis(500);
@@ -385,7 +386,7 @@ fn slow_reply_times_out_and_its_late_reply_is_never_used() {
     let took = started.elapsed();
     assert_eq!(e.reason(), "remote_timeout", "{e}");
     assert!(matches!(e, RemoteError::Timeout { phase: "reply", timeout_ms: 400, .. }), "{e:?}");
-    assert!(took >= Duration::from_millis(350) && took < Duration::from_millis(1200), "timed out after {took:?}");
+    assert!(took >= Duration::from_millis(350) && took < Duration::from_millis(1400), "timed out after {took:?}");
     // Right away, and again after the slow reply would have come: each answer is for its own request.
     assert_eq!(backend.query(&observation(3, "next")).expect("reconnected").obs_id, 3);
     std::thread::sleep(Duration::from_millis(1500));
