@@ -67,11 +67,21 @@ fn write_err(e: std::io::Error) -> ObservationEncodeError {
 }
 
 /// Encodes observations into the schema's msgpack, with a zero image kept for masked wrist views.
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 pub struct ObservationEncoder {
     width_px: u32,
     height_px: u32,
     zeros: Vec<u8>,
+}
+
+impl fmt::Debug for ObservationEncoder {
+    // Not the 900 KiB of zeros.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("ObservationEncoder")
+            .field("width_px", &self.width_px)
+            .field("height_px", &self.height_px)
+            .finish()
+    }
 }
 
 impl ObservationEncoder {
