@@ -57,16 +57,21 @@ fn every_library_scenario_meets_its_expectation() {
 }
 
 #[test]
-fn a_report_is_byte_identical_across_two_runs_but_for_the_compute_time() {
-    for name in ["demo_run", "fault_frame_drop_rate", "fault_jitter_s"] {
-        let path = library().join(format!("{name}.toml"));
+fn every_report_is_byte_identical_across_two_runs_but_for_the_compute_time() {
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(library())
+        .expect("the library")
+        .map(|e| e.expect("entry").path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    paths.sort();
+    for path in paths {
         let file = ScenarioFile::load(&path).expect("loads");
         let text = || {
             let mut r = scenario::run(&file, &library()).expect("runs");
             r.tick_compute_p99_s = 0.0;
             serde_json::to_string(&r).expect("json")
         };
-        assert_eq!(text(), text(), "{name}");
+        assert_eq!(text(), text(), "{}", path.display());
     }
 }
 
