@@ -25,7 +25,6 @@ use hvla_policy::CHUNK_STEPS;
 use hvla_policy::action::{arm_u_from_base, dual};
 use hvla_policy::backends::{BusKind, DemoBackend};
 use hvla_policy::chunk::{ActionSpace, PolicyBackend, RawChunk};
-use hvla_policy::handoff::PreparedChunk;
 use hvla_policy::latency::LatencyTracker;
 use hvla_policy::observation::{CameraFrame, CameraId, Observation};
 use hvla_policy::runner::{MonoClock, PreparationStep, RunnerConfig};
@@ -332,30 +331,14 @@ pub fn run(file: &ScenarioFile, base_dir: &Path) -> Result<Report, ScenarioError
             };
             let raw = scripted_raw(c, observation.obs_id, config.policy.action_hz);
             let f = InFlight { due_ns: now_ns, t_trigger_ns: now_ns, observation, raw };
-            match prepare(&f, &runner_config, &mut preparer, &mut latency, now_ns) {
-                Ok(p) => {
-                    rig.publish(&p);
-                }
-                Err(e) => {
-                    runner_rejections += 1;
-                    tracing::debug!(t_s, "chunk rejected: {e}");
-                    m.rejection(e.reason(), rejection_arm(&e), now_ns);
-                }
-            }
+            let prep = Preparation { runner_config: &runner_config, preparer: &mut preparer, latency: &mut latency };
+            runner_rejections += u64::from(!prep.hand_off(&f, &mut rig, &mut m, now_ns));
         }
         if let Some(f) = in_flight.take_if(|f| f.due_ns <= now_ns) {
             chunks_received += 1;
             rig.trigger.busy.store(false, Ordering::Relaxed);
-            match prepare(&f, &runner_config, &mut preparer, &mut latency, now_ns) {
-                Ok(p) => {
-                    rig.publish(&p);
-                }
-                Err(e) => {
-                    runner_rejections += 1;
-                    tracing::debug!(t_s, "chunk rejected: {e}");
-                    m.rejection(e.reason(), rejection_arm(&e), now_ns);
-                }
-            }
+            let prep = Preparation { runner_config: &runner_config, preparer: &mut preparer, latency: &mut latency };
+            runner_rejections += u64::from(!prep.hand_off(&f, &mut rig, &mut m, now_ns));
         }
 
         // Operator commands (one per tick, in order), and the autostart of `hvla run`'s script.
@@ -452,21 +435,35 @@ fn rejection_arm(e: &hvla_policy::runner::RunnerError) -> ArmTag {
     }
 }
 
-fn prepare(
-    f: &InFlight,
-    runner_config: &RunnerConfig,
-    preparer: &mut IkChunkPreparer,
-    latency: &mut LatencyTracker,
-    now_ns: u64,
-) -> Result<PreparedChunk, hvla_policy::runner::RunnerError> {
-    let step = PreparationStep {
-        limits: &runner_config.limits,
-        cam_T_base: &runner_config.cam_T_base,
-        preparer,
-        latency,
-        clock: &SimNow(now_ns),
-    };
-    step.run(&f.raw, &f.observation, f.t_trigger_ns).map(|(p, _)| p)
+/// The runner's side of a hand-off in simulated time: the same validation and preparation as the runner thread.
+struct Preparation<'a> {
+    runner_config: &'a RunnerConfig,
+    preparer: &'a mut IkChunkPreparer,
+    latency: &'a mut LatencyTracker,
+}
+
+impl Preparation<'_> {
+    /// Prepares `f` and publishes it to the loop; a rejection becomes a `reject_chunk` event. Whether it went out.
+    fn hand_off(self, f: &InFlight, rig: &mut SimRig, m: &mut Measurements, now_ns: u64) -> bool {
+        let step = PreparationStep {
+            limits: &self.runner_config.limits,
+            cam_T_base: &self.runner_config.cam_T_base,
+            preparer: self.preparer,
+            latency: self.latency,
+            clock: &SimNow(now_ns),
+        };
+        match step.run(&f.raw, &f.observation, f.t_trigger_ns) {
+            Ok((prepared, _)) => {
+                rig.publish(&prepared);
+                true
+            }
+            Err(e) => {
+                tracing::debug!(t_ns = now_ns, "chunk rejected: {e}");
+                m.rejection(e.reason(), rejection_arm(&e), now_ns);
+                false
+            }
+        }
+    }
 }
 
 /// The true joint angles of both followers (what the arm's links physically are; a silent drift included).
