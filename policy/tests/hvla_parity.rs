@@ -319,19 +319,25 @@ fn weights_that_disagree_with_the_contract_are_refused() {
     let e = load(&|t| {
         t.remove("mpm.net.blocks.1.mlp.fc2.bias");
     });
-    assert!(matches!(&e, HeadsError::MissingTensor { key } if key == "mpm.net.blocks.1.mlp.fc2.bias"), "{e}");
+    // The whole-file check answers first (tests/hvla_weights.rs covers it in full).
+    assert!(
+        matches!(&e, HeadsError::WeightsMismatch { missing, .. } if missing == &[("mpm.net.blocks.1.mlp.fc2.bias".to_string(), vec![32])]),
+        "{e}"
+    );
     let e = load(&|t| {
         t.insert("kam.net.positional_embedding".into(), Tensor::zeros((17, 32), DType::F32, &Device::Cpu).unwrap());
     });
     assert!(
-        matches!(&e, HeadsError::TensorShape { expected, found, .. } if expected == &[2, 32] && found == &[17, 32]),
+        matches!(&e, HeadsError::WeightsMismatch { wrong_shape, .. }
+            if wrong_shape == &[("kam.net.positional_embedding".to_string(), vec![2, 32], vec![17, 32])]),
         "{e}"
     );
     let e = load(&|t| {
         t.insert("kam.net.blocks.2.attn.qkv.bias".into(), Tensor::zeros(96, DType::F32, &Device::Cpu).unwrap());
     });
     assert!(
-        matches!(&e, HeadsError::UnexpectedTensor { key } if key == "kam.net.blocks.2.attn.qkv.bias"),
+        matches!(&e, HeadsError::WeightsMismatch { unexpected, .. }
+            if unexpected == &[("kam.net.blocks.2.attn.qkv.bias".to_string(), vec![96])]),
         "a third block: {e}"
     );
     let mut no_dit = k.clone();

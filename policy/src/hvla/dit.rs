@@ -108,6 +108,32 @@ fn pack((w, b): &(HostTensor, HostTensor)) -> PackedLinear {
 }
 
 impl Dit {
+    /// Every tensor [`Dit::load`] reads under `prefix`, with its shape, in load order: the whole-file
+    /// check ([`super::weights::check_layout`]) compares a file with this list before anything is
+    /// read, so it must name exactly what `load` reads (the test `hvla_weights.rs` holds them equal).
+    pub fn expected_tensors(prefix: &str, config: &DitConfig) -> Vec<(String, Vec<usize>)> {
+        let (h, a, c) = (config.hidden(), config.action_dim, config.cond_dim);
+        let mut out = Vec::with_capacity(12 + 8 * config.dit.depth);
+        let mut linear = |key: String, rows: usize, cols: usize| {
+            out.push((format!("{prefix}{key}.weight"), vec![rows, cols]));
+            out.push((format!("{prefix}{key}.bias"), vec![rows]));
+        };
+        linear("x_embedder.linear".into(), h, a);
+        linear("t_embedder.mlp.0".into(), h, FREQ_DIM);
+        linear("t_embedder.mlp.2".into(), h, h);
+        linear("z_embedder.linear".into(), h, c);
+        for i in 0..config.dit.depth {
+            linear(format!("blocks.{i}.attn.qkv"), 3 * h, h);
+            linear(format!("blocks.{i}.attn.proj"), h, h);
+            linear(format!("blocks.{i}.mlp.fc1"), config.mlp_hidden(), h);
+            linear(format!("blocks.{i}.mlp.fc2"), h, config.mlp_hidden());
+        }
+        linear("final_layer.linear".into(), a, h);
+        out.push((format!("{prefix}z_embedder.uncondition"), vec![1, config.uncond_dim]));
+        out.push((format!("{prefix}positional_embedding"), vec![config.tokens(), h]));
+        out
+    }
+
     /// Reads `{prefix}x_embedder.linear.*`, `t_embedder.mlp.{0,2}.*`, `z_embedder.*`,
     /// `positional_embedding`, `blocks.{i}.*` and `final_layer.linear.*` with the shapes `config`
     /// implies. A block beyond `depth` shows up as an unexpected tensor in

@@ -27,7 +27,7 @@ use super::dit::{Dit, Engine, UNUSED_KEYS};
 use super::kernels::{self, Epilogue, PackedLinear};
 use super::presets::DitConfig;
 use super::schedule::{DdimSchedule, TRAIN_STEPS};
-use super::weights::WeightMap;
+use super::weights::{self, WeightMap};
 use super::{HeadsError, check_input};
 use crate::contract::{Activation, EncoderSpec, HeadSpec, ModelContract, NormalizationSpec};
 use crate::{ACTION_DIM, CHUNK_STEPS, DualVector};
@@ -36,6 +36,65 @@ use crate::{ACTION_DIM, CHUNK_STEPS, DualVector};
 pub const KAM_PREFIX: &str = "kam.";
 /// Tensor prefix of the motion planning model.
 pub const MPM_PREFIX: &str = "mpm.";
+
+/// The two heads as a weights file holds them: contract name, tensor prefix, horizon T. One table
+/// so the loader and the whole-file check ([`super::weights::expected_tensors`]) cannot disagree.
+pub const HEAD_LAYOUT: [(&str, &str, usize); 2] =
+    [("key_action_model", KAM_PREFIX, 1), ("motion_planning_model", MPM_PREFIX, CHUNK_STEPS)];
+
+/// The contract entry of head `name` (one of [`HEAD_LAYOUT`]'s names).
+pub fn head_spec<'c>(contract: &'c ModelContract, name: &str) -> &'c HeadSpec {
+    if name == "key_action_model" { &contract.heads.key_action_model } else { &contract.heads.motion_planning_model }
+}
+
+/// The DiT shapes of head `name` from its contract entry: what fixes every tensor shape.
+pub fn dit_config(name: &str, spec: &HeadSpec, horizon: usize) -> Result<DitConfig, HeadsError> {
+    let dit = spec
+        .dit
+        .ok_or_else(|| contract_err(format!("heads.{name}.dit is missing (hidden, depth, num_heads, mlp_ratio)")))?;
+    Ok(DitConfig {
+        dit,
+        action_dim: ACTION_DIM,
+        horizon,
+        cond_dim: spec.condition_width(),
+        uncond_dim: spec.uncondition_shape[1],
+    })
+}
+
+/// The tensors of head `name`'s condition encoders under `prefix` (`{prefix}encoders.*`), with
+/// shapes, in the order [`Head::load`] reads them; a wrist projector shared by both views once.
+pub fn encoder_tensors(name: &str, spec: &HeadSpec, prefix: &str) -> Result<Vec<(String, Vec<usize>)>, HeadsError> {
+    let mut out: Vec<(String, Vec<usize>)> = Vec::new();
+    for b in &spec.condition {
+        match &b.encoder {
+            None => {}
+            Some(EncoderSpec::Mlp { widths, .. }) => {
+                for (i, pair) in widths.windows(2).enumerate() {
+                    let key = format!("{prefix}encoders.{}.{}", b.name, 2 * i);
+                    out.push((format!("{key}.weight"), vec![pair[1], pair[0]]));
+                    out.push((format!("{key}.bias"), vec![pair[1]]));
+                }
+            }
+            Some(EncoderSpec::WristProjector { feature_width, weights }) => {
+                let key = format!("{prefix}encoders.{weights}");
+                let shape = vec![b.width, *feature_width];
+                match out.iter().find(|(k, _)| *k == format!("{key}.weight")) {
+                    Some((_, s)) if *s == shape => {}
+                    Some(_) => {
+                        return Err(contract_err(format!(
+                            "heads.{name}: wrist projector {weights:?} is shared by blocks of different widths"
+                        )));
+                    }
+                    None => {
+                        out.push((format!("{key}.weight"), shape));
+                        out.push((format!("{key}.bias"), vec![b.width]));
+                    }
+                }
+            }
+        }
+    }
+    Ok(out)
+}
 
 /// What an MLP block reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -133,16 +192,7 @@ impl Head {
         prefix: &str,
         engine: Engine,
     ) -> Result<Self, HeadsError> {
-        let dit_spec = spec.dit.ok_or_else(|| {
-            contract_err(format!("heads.{name}.dit is missing (hidden, depth, num_heads, mlp_ratio)"))
-        })?;
-        let config = DitConfig {
-            dit: dit_spec,
-            action_dim: ACTION_DIM,
-            horizon,
-            cond_dim: spec.condition_width(),
-            uncond_dim: spec.uncondition_shape[1],
-        };
+        let config = dit_config(name, spec, horizon)?;
         let dit = Dit::load(map, &format!("{prefix}net."), config, engine)?;
         let mut blocks = Vec::with_capacity(spec.condition.len());
         let mut projectors: Vec<PackedLinear> = Vec::new();
@@ -383,18 +433,16 @@ pub struct HvlaHeads {
 }
 
 impl HvlaHeads {
-    /// Builds both heads from a validated contract and a weights map (strict: see [`Head::load`]).
+    /// Builds both heads from a validated contract and a weights map. The map is first checked
+    /// as a whole against the contract's tensor list ([`weights::check_layout`]: every missing,
+    /// unexpected and wrongly shaped tensor in one [`HeadsError::WeightsMismatch`]), then each head
+    /// loads strictly (see [`Head::load`]).
     pub fn from_contract(contract: &ModelContract, map: &mut WeightMap, engine: Engine) -> Result<Self, HeadsError> {
         contract.validate().map_err(|e| contract_err(e.to_string()))?;
-        let kam = Head::load("key_action_model", &contract.heads.key_action_model, 1, map, KAM_PREFIX, engine.clone())?;
-        let mpm = Head::load(
-            "motion_planning_model",
-            &contract.heads.motion_planning_model,
-            CHUNK_STEPS,
-            map,
-            MPM_PREFIX,
-            engine,
-        )?;
+        weights::check_layout(&weights::expected_tensors(contract)?, map.shapes())?;
+        let [(kam_name, kam_prefix, kam_t), (mpm_name, mpm_prefix, mpm_t)] = HEAD_LAYOUT;
+        let kam = Head::load(kam_name, head_spec(contract, kam_name), kam_t, map, kam_prefix, engine.clone())?;
+        let mpm = Head::load(mpm_name, head_spec(contract, mpm_name), mpm_t, map, mpm_prefix, engine)?;
         Ok(HvlaHeads {
             kam,
             mpm,
@@ -404,9 +452,13 @@ impl HvlaHeads {
         })
     }
 
-    /// [`HvlaHeads::from_contract`] with the tensors of a safetensors file.
-    pub fn load(contract: &ModelContract, weights: &Path, engine: Engine) -> Result<Self, HeadsError> {
-        Self::from_contract(contract, &mut WeightMap::from_file(weights)?, engine)
+    /// [`HvlaHeads::from_contract`] with the tensors of a safetensors file. The file's header
+    /// (names, shapes) is checked against the contract before any tensor data is read, so a
+    /// checkpoint of the wrong layout fails at once with the full list, not after reading it.
+    pub fn load(contract: &ModelContract, path: &Path, engine: Engine) -> Result<Self, HeadsError> {
+        contract.validate().map_err(|e| contract_err(e.to_string()))?;
+        weights::check_layout(&weights::expected_tensors(contract)?, weights::read_safetensors_shapes(path)?)?;
+        Self::from_contract(contract, &mut WeightMap::from_file(path)?, engine)
     }
 
     /// One query with standard-normal noise drawn here.

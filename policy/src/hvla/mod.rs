@@ -9,7 +9,8 @@
 //!
 //! Modules, in data-flow order:
 //! - [`presets`]: DiT-S/B/L, the tiny test size, and a head's [`presets::DitConfig`].
-//! - [`weights`]: tensors from safetensors, checked strictly (every key, every shape).
+//! - [`weights`]: tensors from safetensors; the whole file checked against the contract's tensor
+//!   list first (every missing, unexpected, wrongly shaped key in one error), then read strictly.
 //! - [`kernels`]: CPU kernels (packed matmul with fused bias/GELU/residual, LayerNorm, attention).
 //! - [`dit`]: the DiT forward, on CPU with [`kernels`] or on any candle device (`cuda`).
 //! - [`schedule`]: the cosine schedule, "ddimN" respacing, per-step f32 coefficients.
@@ -43,6 +44,16 @@ pub enum HeadsError {
     TensorShape { key: String, expected: Vec<usize>, found: Vec<usize> },
     /// A tensor under a head's prefix that nothing reads (a layout the loader does not know).
     UnexpectedTensor { key: String },
+    /// The whole file against the contract's tensor list ([`weights::check_layout`]), before any
+    /// head loads: every missing tensor with the shape it should have, every tensor nothing reads
+    /// (with its shape), every wrong shape as (key, expected, found).
+    WeightsMismatch {
+        missing: Vec<(String, Vec<usize>)>,
+        unexpected: Vec<(String, Vec<usize>)>,
+        wrong_shape: Vec<(String, Vec<usize>, Vec<usize>)>,
+    },
+    /// The weights file cannot be read as safetensors (opened, header parsed).
+    WeightsFile { path: String, message: String },
     /// The contract lacks something the heads need, or names something they do not know.
     Contract { message: String },
     /// An input has the wrong length.
@@ -71,6 +82,10 @@ impl fmt::Display for HeadsError {
             HeadsError::UnexpectedTensor { key } => {
                 write!(f, "tensor `{key}` is not read by the heads; the contract does not describe these weights")
             }
+            HeadsError::WeightsMismatch { missing, unexpected, wrong_shape } => {
+                weights::fmt_mismatch(f, missing, unexpected, wrong_shape)
+            }
+            HeadsError::WeightsFile { path, message } => write!(f, "weights file `{path}`: {message}"),
             HeadsError::Contract { message } => write!(f, "model contract: {message}"),
             HeadsError::InputShape { what, expected, found } => {
                 write!(f, "input `{what}` has {found} values, expected {expected}")
