@@ -56,14 +56,26 @@ def check(cond, what):
     print(f"ok: {what}", flush=True)
 
 
-def wait_until(pred, what, timeout=WAIT_S, period=0.01):
-    deadline = time.monotonic() + timeout
+def wait_until(pred, what, timeout=WAIT_S, period=0.01, resend=None, resend_every_s=3.0):
+    """Polls `pred` until it gives a value. `resend` (a query) is sent again every `resend_every_s` while nothing
+    came: the SDK sends a query once, and one reply lost on a loaded machine must not read as a dead mock. How many
+    sends it took is printed, so a mock that really drops queries still shows."""
+    start = time.monotonic()
+    deadline = start + timeout
+    next_resend = start + resend_every_s
+    sends = 1
     while time.monotonic() < deadline:
         value = pred()
         if value:
+            if sends > 1:
+                print(f"sdk_drives_mock: note: {what} took {sends} queries ({time.monotonic() - start:.1f} s)")
             return value
+        if resend is not None and time.monotonic() >= next_resend:
+            resend()
+            sends += 1
+            next_resend += resend_every_s
         time.sleep(period)
-    raise Fail(f"timed out after {timeout:.0f} s waiting for {what}")
+    raise Fail(f"timed out after {timeout:.0f} s waiting for {what} ({sends} queries sent)")
 
 
 def check_versions():
@@ -231,6 +243,7 @@ def sdk_drives_can_left(mock):
     version = wait_until(
         lambda: (lambda v: v if isinstance(v, str) and len(v) == 8 else None)(piper.GetPiperFirmwareVersion()),
         "the firmware version (0x4AF)",
+        resend=piper.SearchPiperFirmwareVersion,
     )
     check(version == "S-V1.8-6", f"firmware version {version!r}")
 

@@ -320,6 +320,19 @@ mod tests {
     }
 
     #[test]
+    fn an_inline_world_config_merges_over_the_default_and_names_a_bad_key() {
+        let ok = ScenarioFile::parse(&format!("{MIN}[world.inline.executor]\nspeed_scale = 0.5\n")).unwrap();
+        let config = ok.config(Path::new(".")).unwrap();
+        assert_eq!(config.executor.speed_scale, 0.5);
+        assert_eq!(config.control.tick_hz, 200, "every other key keeps its default");
+        let bad = ScenarioFile::parse(&format!("{MIN}[world.inline.executor]\nwobble = 1\n")).unwrap();
+        let e = bad.config(Path::new(".")).unwrap_err();
+        assert!(e.0.contains("wobble"), "{e}");
+        let both = format!("{MIN}[world]\nconfig = \"x.toml\"\n[world.inline.executor]\nspeed_scale = 0.5\n");
+        assert!(ScenarioFile::parse(&both).unwrap_err().0.contains("world.inline"));
+    }
+
+    #[test]
     fn every_bad_key_is_named() {
         let cases = [
             ("seed = 1\nduration_s = 2.0\nwobble = 3\n", "wobble"),

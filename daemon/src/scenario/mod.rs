@@ -466,7 +466,8 @@ impl Preparation<'_> {
     }
 }
 
-/// The true joint angles of both followers (what the arm's links physically are; a silent drift included).
+/// Both followers' joint angles as the arms report them (the "measured" configuration of SPEC section 9; a silent
+/// drift is, by its nature, not in it).
 fn measured_q(rig: &SimRig) -> [f64; 12] {
     let world = rig.pacer.world();
     let mut q = [0.0; 12];
