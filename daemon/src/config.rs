@@ -52,6 +52,7 @@ pub use checks::{Derived, LatencyBudget};
 pub use sections::{
     BackendKind, BusesConfig, ControlConfig, DemoScript, EnableSettings, GRIPPER_EFFORT_WIRE_MAX_N_M,
     GRIPPER_STROKE_MAX_M, GripperConfig, KinematicsSettings, MAX_TICK_HZ, MIN_TICK_HZ, PolicyConfig, TelemetryConfig,
+    TeleopArmMapping, TeleopConfig, TeleopTopology,
 };
 
 /// The default main config (`assets/config/hvla.toml`), compiled in.
@@ -180,6 +181,8 @@ pub struct Config {
     pub telemetry: TelemetryConfig,
     /// `[kinematics]`.
     pub kinematics: KinematicsSettings,
+    /// `[teleop]`.
+    pub teleop: TeleopConfig,
     /// `[calibration]` (from the included file).
     pub calibration: CalibrationConfig,
 }
@@ -220,6 +223,8 @@ struct MainFile {
     telemetry: TelemetryConfig,
     #[serde(default)]
     kinematics: KinematicsSettings,
+    #[serde(default)]
+    teleop: TeleopConfig,
     /// Inline instead of included (what `hvla check` prints).
     calibration: Option<CalibrationConfig>,
 }
@@ -445,6 +450,7 @@ impl Config {
             gripper: file.gripper,
             telemetry: file.telemetry,
             kinematics,
+            teleop: file.teleop,
             calibration,
         };
         problems.extend(config.problems());

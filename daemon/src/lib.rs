@@ -18,4 +18,5 @@ pub mod run_cmd;
 pub mod scenario;
 pub mod scenario_cmd;
 pub mod telemetry;
+pub mod teleop;
 pub mod trajectory;

@@ -36,6 +36,7 @@ use hvla_drivers::protocol::FirmwareVersion;
 use hvla_drivers::time::{Clock, MonotonicClock};
 use hvla_hil_mock::faults::FaultSchedule;
 use hvla_hil_mock::firmware::{FollowerConfig, PIPER_LIMITS_RAD};
+use hvla_hil_mock::leader::{LeaderConfig, LeaderScript};
 use hvla_hil_mock::socketcand_server::{CHANNELS, MockServer, ServerOptions};
 use hvla_hil_mock::world::{World, WorldConfig};
 use serde::Deserialize;
@@ -89,6 +90,84 @@ pub struct MockConfig {
     pub left: ArmConfig,
     #[serde(default)]
     pub right: ArmConfig,
+    /// The simulated left leader's script (default: held at the rest pose).
+    pub left_leader: Option<MockLeaderConfig>,
+    /// The simulated right leader's script.
+    pub right_leader: Option<MockLeaderConfig>,
+}
+
+/// `[mock.left_leader]` / `[mock.right_leader]`: where the simulated person moves a leader. Exactly one of
+/// `hold_q_rad`, the `sine_*` keys or `samples`.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct MockLeaderConfig {
+    /// Held still at these angles, rad.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hold_q_rad: Option<[f64; 6]>,
+    /// Each joint swings around its centre with its amplitude, rad …
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sine_center_rad: Option<[f64; 6]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sine_amplitude_rad: Option<[f64; 6]>,
+    /// … with this period, s (the handle opens and closes with it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sine_period_s: Option<f64>,
+    /// A recorded trajectory: rows `[t_s, q1, …, q6, stroke_m]`, t ascending, interpolated, held after the last.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub samples: Option<Vec<[f64; 8]>>,
+    /// The handle's stroke when held, or its largest stroke in a sine, m.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stroke_m: Option<f64>,
+    /// [leader_emit_hz] (0 = a silent leader).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub emit_hz: Option<f64>,
+}
+
+impl MockLeaderConfig {
+    /// hil_mock's leader settings, or what is wrong (`key` names the table).
+    pub fn leader_config(&self, key: &str) -> Result<LeaderConfig, String> {
+        let stroke_m = self.stroke_m.unwrap_or(0.0);
+        if !(0.0..=0.1).contains(&stroke_m) {
+            return Err(format!("{key}.stroke_m = {stroke_m} is not allowed: expected 0 to 0.1 m"));
+        }
+        let sine = self.sine_center_rad.is_some() || self.sine_amplitude_rad.is_some() || self.sine_period_s.is_some();
+        let script = match (self.hold_q_rad, sine, &self.samples) {
+            (Some(q_rad), false, None) => LeaderScript::Hold { q_rad, stroke_m },
+            (None, true, None) => {
+                let (Some(center_rad), Some(amplitude_rad), Some(period_s)) =
+                    (self.sine_center_rad, self.sine_amplitude_rad, self.sine_period_s)
+                else {
+                    return Err(format!(
+                        "{key}: a sine needs sine_center_rad, sine_amplitude_rad and sine_period_s together"
+                    ));
+                };
+                if !(period_s.is_finite() && period_s > 0.0) {
+                    return Err(format!("{key}.sine_period_s = {period_s} is not allowed: expected more than 0 s"));
+                }
+                LeaderScript::Sine { center_rad, amplitude_rad, period_s, stroke_max_m: stroke_m }
+            }
+            (None, false, Some(rows)) => {
+                if rows.is_empty() {
+                    return Err(format!("{key}.samples is empty: give at least one [t_s, q1..q6, stroke_m] row"));
+                }
+                for (i, w) in rows.windows(2).enumerate() {
+                    if w[1][0] < w[0][0] || w[1][0].is_nan() {
+                        return Err(format!("{key}.samples[{}]: t_s must not decrease", i + 1));
+                    }
+                }
+                LeaderScript::Recorded {
+                    samples: rows.iter().map(|r| (r[0], std::array::from_fn(|j| r[1 + j]), r[7])).collect(),
+                }
+            }
+            (None, false, None) => LeaderScript::Hold { q_rad: [0.0; 6], stroke_m },
+            _ => return Err(format!("{key}: give one of hold_q_rad, the sine_* keys or samples, not several")),
+        };
+        let emit_hz = self.emit_hz.unwrap_or(200.0);
+        if !(emit_hz.is_finite() && (0.0..=1000.0).contains(&emit_hz)) {
+            return Err(format!("{key}.emit_hz = {emit_hz} is not allowed: expected 0 (silent) to 1000 Hz"));
+        }
+        Ok(LeaderConfig { script, emit_hz, ..LeaderConfig::default() })
+    }
 }
 
 /// One follower's settings in the `hvla mock` config.
@@ -110,6 +189,7 @@ impl MockConfig {
     pub fn parse(text: &str) -> Result<MockConfig, String> {
         let config: MockConfig = toml::from_str(text).map_err(|e| e.to_string())?;
         config.firmware_version()?;
+        config.world_config()?;
         for (name, arm) in [("left", &config.left), ("right", &config.right)] {
             let Some(q) = arm.initial_q_rad else { continue };
             for (i, (&v, &(lo, hi))) in q.iter().zip(PIPER_LIMITS_RAD.iter()).enumerate() {
@@ -125,7 +205,7 @@ impl MockConfig {
         Ok(config)
     }
 
-    fn firmware_version(&self) -> Result<FirmwareVersion, String> {
+    pub(crate) fn firmware_version(&self) -> Result<FirmwareVersion, String> {
         match &self.firmware {
             None => Ok(FollowerConfig::default().firmware),
             Some(text) => text.parse::<FirmwareVersion>().map_err(|e| format!("firmware: {e}")),
@@ -142,10 +222,15 @@ impl MockConfig {
             }
             c
         };
+        let leader = |c: &Option<MockLeaderConfig>, key: &str| -> Result<LeaderConfig, String> {
+            c.as_ref().map_or(Ok(LeaderConfig::default()), |c| c.leader_config(key))
+        };
         Ok(WorldConfig {
             seed: self.seed,
             left: follower(&self.left),
             right: follower(&self.right),
+            left_leader: Some(leader(&self.left_leader, "mock.left_leader")?),
+            right_leader: Some(leader(&self.right_leader, "mock.right_leader")?),
             ..Default::default()
         })
     }

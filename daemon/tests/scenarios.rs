@@ -26,7 +26,25 @@ fn every_library_scenario_meets_its_expectation() {
         .map(|r| r.name.as_str())
         .collect();
     assert!(without.is_empty(), "scenarios that never ticked: {without:?}");
-    // One scenario per fault kind of SPEC section 7 that a policy run can meet (the leader kinds belong to teleop).
+    // The leader fault kinds, in teleop scenarios.
+    for (kind, name) in [("leader_jump_rad", "teleop_leader_jump"), ("leader_emit_hz", "teleop_leader_silent")] {
+        let r = results.iter().find(|r| r.name == name).unwrap_or_else(|| panic!("no scenario {name} for {kind}"));
+        assert!(r.report.teleop.is_some(), "{name} is not a teleop run");
+    }
+    // The teleop scenarios the issue names: projected like the policy's, a jump and a silent leader stop and
+    // disengage, a large offset waits and `align` closes it at ≤ 0.3 rad/s.
+    for name in [
+        "teleop_follow",
+        "teleop_leaders_toward_each_other",
+        "teleop_leader_past_limits",
+        "teleop_align",
+        "teleop_home_leaders",
+    ] {
+        assert!(results.iter().any(|r| r.name == name), "no scenario {name}");
+    }
+    let home = results.iter().find(|r| r.name == "teleop_home_leaders").expect("teleop_home_leaders");
+    assert_eq!(home.report.teleop.as_ref().map(|t| t.leader_home_requests), Some(1), "0x191 sent once");
+    // One scenario per fault kind of SPEC section 7 that a policy run can meet (the leader kinds are above).
     for kind in [
         "frame_drop_rate",
         "delay_s",

@@ -19,6 +19,8 @@ pub struct LeaderState {
     pub t: MonoTime,
     /// The handle's stroke from the latest 0x159 (already scaled by the leader's 0x47D coefficient).
     pub gripper_stroke_m: Option<f64>,
+    /// The handle's effort from the same 0x159 (what the leader asks its follower's gripper for), N·m.
+    pub gripper_effort_n_m: Option<f64>,
     /// |q − q_previous|∞ against the previous assembled state (0 for the first).
     pub jump_rad: f64,
     /// Seconds since the previous assembled state (`None` for the first).
@@ -124,8 +126,14 @@ impl LeaderReader {
             let k = self.config.rate_smoothing;
             self.mean_interval_s = Some(self.mean_interval_s.map_or(dt, |m| m + k * (dt - m)));
         }
-        let state =
-            LeaderState { q_rad, t, gripper_stroke_m: self.gripper.map(|(g, _)| g.stroke_m), jump_rad, interval_s };
+        let state = LeaderState {
+            q_rad,
+            t,
+            gripper_stroke_m: self.gripper.map(|(g, _)| g.stroke_m),
+            gripper_effort_n_m: self.gripper.map(|(g, _)| g.effort_n_m),
+            jump_rad,
+            interval_s,
+        };
         self.last = Some(state);
         self.counters.states += 1;
         Some(state)

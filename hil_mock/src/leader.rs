@@ -59,12 +59,39 @@ pub struct LeaderConfig {
     pub script: LeaderScript,
     /// [leader_emit_hz]; 0 = a silent leader.
     pub emit_hz: f64,
+    /// How fast the leader drives itself home after a 0x191 home request, rad/s.
+    pub home_speed_rad_s: f64,
+    /// After 0x191 "restore drag" the person takes the handle again: the script is blended in over this long
+    /// (a hand does not teleport the leader back to where the script left off), s.
+    pub drag_blend_s: f64,
 }
 
 impl Default for LeaderConfig {
     fn default() -> Self {
-        LeaderConfig { script: LeaderScript::Hold { q_rad: [0.0; 6], stroke_m: 0.0 }, emit_hz: 200.0 }
+        LeaderConfig {
+            script: LeaderScript::Hold { q_rad: [0.0; 6], stroke_m: 0.0 },
+            emit_hz: 200.0,
+            home_speed_rad_s: 0.5,
+            drag_blend_s: 2.0,
+        }
     }
+}
+
+/// What moves the leader: the person (the script), its own homing (0x191 mode 1 or 2), or the hand taking over
+/// again after homing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LeaderMotion {
+    Drag,
+    /// Driving itself to q = 0 from `from_q_rad`, since `t0_s`.
+    Homing {
+        from_q_rad: [f64; 6],
+        t0_s: f64,
+    },
+    /// Blending from `from_q_rad` back into the script, since `t0_s`.
+    Returning {
+        from_q_rad: [f64; 6],
+        t0_s: f64,
+    },
 }
 
 /// One simulated leader.
@@ -74,11 +101,72 @@ pub struct LeaderFirmware {
     start: MonoTime,
     next_emit_ns: u64,
     pub frames_sent: u64,
+    pub motion: LeaderMotion,
+    /// The angles of the last emitted cycle (before injected jumps), rad.
+    pub last_q_rad: [f64; 6],
+    /// 0x191 requests taken.
+    pub home_requests: u64,
 }
 
 impl LeaderFirmware {
     pub fn new(config: LeaderConfig, start: MonoTime) -> LeaderFirmware {
-        LeaderFirmware { config, start, next_emit_ns: start.as_nanos(), frames_sent: 0 }
+        let (q, _) = config.script.at(0.0);
+        LeaderFirmware {
+            config,
+            start,
+            next_emit_ns: start.as_nanos(),
+            frames_sent: 0,
+            motion: LeaderMotion::Drag,
+            last_q_rad: q,
+            home_requests: 0,
+        }
+    }
+
+    /// A frame from the bus: the leader reacts to 0x191 (home, both home, restore drag) and ignores the rest.
+    pub fn handle(&mut self, frame: &Frame, now: MonoTime) {
+        if frame.id() != 0x191 {
+            return;
+        }
+        let Ok(Message::LeaderHomeRequest(req)) = Message::decode_frame(frame, &FirmwareProfile::SDK_DEFAULT) else {
+            return;
+        };
+        let t0_s = now.secs_since(self.start);
+        let from_q_rad = self.last_q_rad;
+        match req.mode() {
+            Some(LeaderHomeMode::LeaderHome | LeaderHomeMode::BothHome) => {
+                self.home_requests += 1;
+                self.motion = LeaderMotion::Homing { from_q_rad, t0_s };
+            }
+            Some(LeaderHomeMode::RestoreDrag) => {
+                self.home_requests += 1;
+                if self.motion != LeaderMotion::Drag {
+                    self.motion = LeaderMotion::Returning { from_q_rad, t0_s };
+                }
+            }
+            None => {}
+        }
+    }
+
+    /// The leader's angles and stroke at `t_s` under its current motion.
+    fn position_at(&mut self, t_s: f64) -> ([f64; 6], f64) {
+        let (script_q, stroke) = self.config.script.at(t_s);
+        match self.motion {
+            LeaderMotion::Drag => (script_q, stroke),
+            LeaderMotion::Homing { from_q_rad, t0_s } => {
+                let travel = self.config.home_speed_rad_s.max(0.0) * (t_s - t0_s).max(0.0);
+                let q = from_q_rad.map(|q0| q0.signum() * (q0.abs() - travel).max(0.0));
+                (q, 0.0)
+            }
+            LeaderMotion::Returning { from_q_rad, t0_s } => {
+                let s = ((t_s - t0_s) / self.config.drag_blend_s.max(1e-3)).clamp(0.0, 1.0);
+                if s >= 1.0 {
+                    self.motion = LeaderMotion::Drag;
+                }
+                let w = s * s * (3.0 - 2.0 * s);
+                let q = std::array::from_fn(|i| from_q_rad[i] + w * (script_q[i] - from_q_rad[i]));
+                (q, w * stroke)
+            }
+        }
     }
 
     /// Emits every cycle due at `now`.
@@ -92,7 +180,8 @@ impl LeaderFirmware {
         while self.next_emit_ns <= now.as_nanos() {
             let t_s = MonoTime::from_nanos(self.next_emit_ns).secs_since(self.start);
             self.next_emit_ns += period_ns;
-            let (mut q, stroke) = self.config.script.at(t_s);
+            let (mut q, stroke) = self.position_at(t_s);
+            self.last_q_rad = q;
             for (qi, j) in q.iter_mut().zip(faults.leader_jump_rad) {
                 *qi += j;
             }

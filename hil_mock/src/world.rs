@@ -297,6 +297,10 @@ impl World {
         }
         for l in &mut self.leaders {
             l.faults = self.schedule.arm_faults(l.name, t_s, prev_t_s);
+            // On a shared bus the leader's endpoint also sees its follower's feedback: only 0x191 concerns it.
+            while let Some(rx) = l.bus.try_recv() {
+                l.firmware.handle(&rx.frame, now);
+            }
             if !l.faults.feedback_stop {
                 l.firmware.emit(now, &l.faults, &mut l.bus);
             }

@@ -251,6 +251,7 @@ fn run_logged(seed: u64) -> Vec<u8> {
                 stroke_max_m: 0.05,
             },
             emit_hz: 200.0,
+            ..LeaderConfig::default()
         }),
         ..Default::default()
     };
@@ -489,6 +490,7 @@ fn shared_bus_firmware_teleop_is_seen_passively() {
         left_leader: Some(LeaderConfig {
             script: LeaderScript::Hold { q_rad: [0.2, 0.4, -0.3, 0.0, 0.0, 0.0], stroke_m: 0.03 },
             emit_hz: 200.0,
+            ..LeaderConfig::default()
         }),
         ..Default::default()
     };
@@ -541,4 +543,48 @@ fn contact_between_the_followers_and_with_the_table_is_reported_like_the_firmwar
     rig.stream([0.0, 1.8, -0.5, 0.0, 0.0, 0.0], 3.0);
     assert_eq!(rig.world.contact_events(), [2, 1]);
     assert_eq!(rig.fb.arm_status.unwrap().value.arm_status, ArmStatusCode::Collision);
+}
+
+#[test]
+fn a_leader_goes_home_on_0x191_and_the_hand_takes_over_again_after_restore_drag() {
+    let config = WorldConfig {
+        left_leader: Some(LeaderConfig {
+            script: LeaderScript::Hold { q_rad: [0.4, 0.8, -0.6, 0.0, 0.3, 0.0], stroke_m: 0.03 },
+            ..LeaderConfig::default()
+        }),
+        ..Default::default()
+    };
+    let clock = SimClock::new(MonoTime::from_nanos(1_000_000_000));
+    let mut world = World::new(config, clock.clone(), FaultSchedule::default());
+    let mut host = world.network().take("left_leader").unwrap();
+    let p = FirmwareProfile::SDK_DEFAULT;
+    let mut reader = LeaderReader::new(LeaderReaderConfig::default());
+    let run = |world: &mut World, host: &mut MemEndpoint, reader: &mut LeaderReader, seconds: f64| {
+        for _ in 0..(seconds / DT.as_secs_f64()).round() as usize {
+            clock.advance(DT);
+            world.step();
+            while let Some(rx) = host.try_recv() {
+                let _ = reader.ingest(&rx, &p);
+            }
+        }
+    };
+    run(&mut world, &mut host, &mut reader, 0.5);
+    assert!((reader.latest().unwrap().q_rad[1] - 0.8).abs() < 1e-5);
+    let home = Message::LeaderHomeRequest(LeaderHomeRequest::new(LeaderHomeMode::LeaderHome)).encode(&p).unwrap();
+    host.send(&home).unwrap();
+    // 0.8 rad at 0.5 rad/s: home after 1.6 s; its emitted angles never jump on the way.
+    let mut max_jump = 0.0f64;
+    for _ in 0..(2.0 / DT.as_secs_f64()) as usize {
+        run(&mut world, &mut host, &mut reader, DT.as_secs_f64());
+        max_jump = max_jump.max(reader.latest().unwrap().jump_rad);
+    }
+    let q = reader.latest().unwrap().q_rad;
+    assert!(q.iter().all(|v| v.abs() < 1e-5), "home: {q:?}");
+    assert!(max_jump < 0.01, "homing moves smoothly: {max_jump}");
+    assert_eq!(world.leader(ArmName::LeftLeader).unwrap().home_requests, 1);
+    let drag = Message::LeaderHomeRequest(LeaderHomeRequest::new(LeaderHomeMode::RestoreDrag)).encode(&p).unwrap();
+    host.send(&drag).unwrap();
+    run(&mut world, &mut host, &mut reader, 3.0);
+    let q = reader.latest().unwrap().q_rad;
+    assert!((q[1] - 0.8).abs() < 1e-5, "the script's pose again after the blend: {q:?}");
 }

@@ -64,6 +64,17 @@ pub(crate) fn problems(config: &Config) -> Vec<ConfigKeyError> {
     config.gripper.validate(&mut p);
     config.telemetry.validate(&mut p);
     config.kinematics.validate(&mut p);
+    config.teleop.validate(&mut p);
+    if config.teleop.limit_margin_rad < config.projection.joint_margin_rad {
+        p.push(ConfigKeyError::new(
+            "teleop.limit_margin_rad",
+            config.teleop.limit_margin_rad,
+            format!(
+                "at least projection.joint_margin_rad ({}): inside it the projection brakes every command",
+                config.projection.joint_margin_rad
+            ),
+        ));
+    }
     config.calibration.validate(&mut p);
     // The sections of other modules report their first problem each.
     p.extend(config.executor.validate().err());
@@ -365,7 +376,12 @@ fn replay_problems(config: &Config, p: &mut Problems) {
 
 fn mock_problems(config: &Config, p: &mut Problems) {
     let mock = &config.mock;
-    if let Err(e) = mock.world_config() {
+    for (key, leader) in [("mock.left_leader", &mock.left_leader), ("mock.right_leader", &mock.right_leader)] {
+        if let Some(Err(e)) = leader.as_ref().map(|l| l.leader_config(key)) {
+            p.push(ConfigKeyError::new(key, "(a table)", e));
+        }
+    }
+    if let Err(e) = mock.firmware_version() {
         let written = mock.firmware.as_deref().unwrap_or("");
         p.push(ConfigKeyError::new(
             "mock.firmware",

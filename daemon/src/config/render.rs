@@ -27,6 +27,10 @@ struct MockOut<'a> {
     firmware: Option<&'a str>,
     left: MockArmOut,
     right: MockArmOut,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    left_leader: Option<&'a crate::mock_cmd::MockLeaderConfig>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    right_leader: Option<&'a crate::mock_cmd::MockLeaderConfig>,
 }
 
 #[derive(Serialize)]
@@ -54,6 +58,7 @@ struct ResolvedFile<'a> {
     gripper: &'a GripperConfig,
     telemetry: &'a TelemetryConfig,
     kinematics: &'a KinematicsSettings,
+    teleop: &'a crate::config::TeleopConfig,
     calibration: &'a CalibrationConfig,
 }
 
@@ -109,6 +114,8 @@ pub(crate) fn resolved_toml(config: &Config, origin: &str) -> Result<String, Str
             firmware: config.mock.firmware.as_deref(),
             left: arm(&config.mock.left),
             right: arm(&config.mock.right),
+            left_leader: config.mock.left_leader.as_ref(),
+            right_leader: config.mock.right_leader.as_ref(),
         },
         policy: &config.policy,
         executor: &config.executor,
@@ -122,6 +129,7 @@ pub(crate) fn resolved_toml(config: &Config, origin: &str) -> Result<String, Str
         gripper: &config.gripper,
         telemetry: &config.telemetry,
         kinematics: &config.kinematics,
+        teleop: &config.teleop,
         calibration: &config.calibration,
     };
     let body = toml::to_string(&file).map_err(|e| format!("cannot write the config as TOML: {e}"))?;

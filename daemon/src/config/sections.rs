@@ -210,6 +210,19 @@ impl BusesConfig {
         out
     }
 
+    /// The leaders' buses for teleop: as configured, or the in-process world's `mem:left_leader` and
+    /// `mem:right_leader` when the followers are in-process.
+    pub fn leader_buses(&self) -> Result<[BusUrl; 2], String> {
+        match (&self.left_leader, &self.right_leader) {
+            (Some(l), Some(r)) => Ok([l.clone(), r.clone()]),
+            (None, None) if self.in_process() => {
+                Ok([BusUrl::Mem { name: "left_leader".into() }, BusUrl::Mem { name: "right_leader".into() }])
+            }
+            _ => Err("teleop needs both leaders' buses: set buses.left_leader and buses.right_leader (e.g.                       \"socketcan:can_left_ld\" and \"socketcan:can_right_ld\")"
+                .into()),
+        }
+    }
+
     /// Both followers' buses are in-process (`mem:`).
     pub fn in_process(&self) -> bool {
         matches!(self.left, BusUrl::Mem { .. }) && matches!(self.right, BusUrl::Mem { .. })
@@ -806,5 +819,157 @@ impl KinematicsSettings {
             self.tcp_offset_m >= 0.0 && self.tcp_offset_m <= 0.5,
             "a distance along the flange z from 0 to 0.5 m (the PiPER gripper's is 0.145)",
         );
+    }
+}
+
+// [teleop]
+
+/// How the leaders reach the followers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TeleopTopology {
+    /// Four buses: hvla reads the leaders and drives the followers through its safety layer.
+    #[default]
+    BusPerArm,
+    /// Each leader shares its follower's bus and the firmware drives the follower: hvla only listens (and
+    /// records); its limits, collision avoidance and stops do not apply.
+    SharedBus,
+}
+
+/// `[teleop.left]` / `[teleop.right]`: a leader's joints in its follower's coordinates, q_f = sign·q_l + offset.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TeleopArmMapping {
+    /// +1 or −1 per joint (a mirrored leader flips some).
+    pub sign: [f64; 6],
+    /// Added after the sign, rad (a leader whose zero differs from its follower's).
+    pub offset_rad: [f64; 6],
+    /// The follower's stroke per metre of the leader handle's stroke (the leader's 0x47D already scales it).
+    pub gripper_stroke_scale: f64,
+}
+
+impl Default for TeleopArmMapping {
+    fn default() -> Self {
+        TeleopArmMapping { sign: [1.0; 6], offset_rad: [0.0; 6], gripper_stroke_scale: 1.0 }
+    }
+}
+
+/// `[teleop]` (SPEC section 6): when a leader may drive its follower.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TeleopConfig {
+    pub topology: TeleopTopology,
+    /// A follower engages only when |q_leader − q_follower|∞ is below this [teleop_engage_tol_rad], rad.
+    pub engage_tol_rad: f64,
+    /// `align` moves the follower to its leader at most this fast, rad/s.
+    pub align_speed_rad_s: f64,
+    /// A leader with no state for longer than this is stale: its follower stops and disengages [leader_stale_s].
+    pub leader_stale_s: f64,
+    /// A leader frame moving any joint more than this is a jump: stop and disengage [leader_jump_rad], rad.
+    pub leader_jump_rad: f64,
+    /// Cut-off of the low-pass on the leader's finite-difference velocity, Hz.
+    pub velocity_filter_hz: f64,
+    /// The leader's reference saturates this far inside the follower's hard limits, rad: more than the
+    /// projection's `joint_margin_rad`, so a hand pushing past a limit stops the follower on Ruckig's own
+    /// trajectory and the projection's band stays the backstop.
+    pub limit_margin_rad: f64,
+    /// After 0x191 "go home", "restore drag" is sent once both leaders are within this of q = 0, rad …
+    pub home_tol_rad: f64,
+    /// … or after this long, s.
+    pub home_timeout_s: f64,
+    pub left: TeleopArmMapping,
+    pub right: TeleopArmMapping,
+}
+
+impl Default for TeleopConfig {
+    fn default() -> Self {
+        TeleopConfig {
+            topology: TeleopTopology::BusPerArm,
+            engage_tol_rad: 0.1,
+            align_speed_rad_s: 0.3,
+            leader_stale_s: 0.05,
+            leader_jump_rad: 0.2,
+            velocity_filter_hz: 10.0,
+            limit_margin_rad: 0.1,
+            home_tol_rad: 0.02,
+            home_timeout_s: 15.0,
+            left: TeleopArmMapping::default(),
+            right: TeleopArmMapping::default(),
+        }
+    }
+}
+
+impl TeleopConfig {
+    pub(crate) fn validate(&self, problems: &mut Problems) {
+        need(
+            problems,
+            "teleop.engage_tol_rad",
+            self.engage_tol_rad,
+            self.engage_tol_rad > 0.0 && self.engage_tol_rad <= 0.3,
+            "more than 0 and at most 0.3 rad (SPEC: 0.1; a larger step at engage is a jump the follower must make)",
+        );
+        need(
+            problems,
+            "teleop.align_speed_rad_s",
+            self.align_speed_rad_s,
+            self.align_speed_rad_s > 0.0 && self.align_speed_rad_s <= 0.3,
+            "more than 0 and at most 0.3 rad/s (SPEC's align speed)",
+        );
+        need(
+            problems,
+            "teleop.leader_stale_s",
+            self.leader_stale_s,
+            self.leader_stale_s >= 0.01 && self.leader_stale_s <= 0.5,
+            "0.01 to 0.5 s (SPEC: 0.05; a leader emits at 200 Hz)",
+        );
+        need(
+            problems,
+            "teleop.leader_jump_rad",
+            self.leader_jump_rad,
+            self.leader_jump_rad > 0.0 && self.leader_jump_rad <= 0.5,
+            "more than 0 and at most 0.5 rad per frame (SPEC: 0.2)",
+        );
+        need(
+            problems,
+            "teleop.velocity_filter_hz",
+            self.velocity_filter_hz,
+            self.velocity_filter_hz > 0.0 && self.velocity_filter_hz <= 100.0,
+            "more than 0 and at most 100 Hz (half the leader's emission rate)",
+        );
+        need(
+            problems,
+            "teleop.limit_margin_rad",
+            self.limit_margin_rad,
+            self.limit_margin_rad >= 0.0 && self.limit_margin_rad <= 0.5,
+            "0 to 0.5 rad (and at least projection.joint_margin_rad)",
+        );
+        need(problems, "teleop.home_tol_rad", self.home_tol_rad, self.home_tol_rad > 0.0, "more than 0 rad");
+        need(problems, "teleop.home_timeout_s", self.home_timeout_s, self.home_timeout_s > 0.0, "more than 0 s");
+        for (side, m) in [("left", &self.left), ("right", &self.right)] {
+            for j in 0..6 {
+                if m.sign[j] != 1.0 && m.sign[j] != -1.0 {
+                    problems.push(ConfigKeyError::new(format!("teleop.{side}.sign[{j}]"), m.sign[j], "1 or -1"));
+                }
+                need(
+                    problems,
+                    &format!("teleop.{side}.offset_rad[{j}]"),
+                    m.offset_rad[j],
+                    m.offset_rad[j].abs() <= std::f64::consts::PI,
+                    "-π to π rad",
+                );
+            }
+            need(
+                problems,
+                &format!("teleop.{side}.gripper_stroke_scale"),
+                m.gripper_stroke_scale,
+                m.gripper_stroke_scale > 0.0 && m.gripper_stroke_scale <= 4.0,
+                "more than 0 and at most 4",
+            );
+        }
+    }
+
+    /// The mapping of arm `i` (0 left, 1 right).
+    pub fn mapping(&self, i: usize) -> TeleopArmMapping {
+        if i == 0 { self.left } else { self.right }
     }
 }

@@ -13,6 +13,10 @@ pub enum LoopCommand {
     Operator(OperatorCommand),
     /// The speed override (the chunk clock's rate), 0.1–1.0.
     Speed(f64),
+    /// A teleop command for one arm (0 left, 1 right) or both.
+    Teleop(crate::teleop::TeleopCommand, Option<usize>),
+    /// Send the leaders home (0x191), then back to drag.
+    HomeLeaders,
 }
 
 /// How many ticks the loop keeps running after the supervisor decided the exit: the disable frames (exit 0) or
@@ -52,6 +56,8 @@ pub fn run_ticks(
                     // Out of range is refused by the executor and the operator API already said so.
                     let _ = ctl.set_speed_scale(s);
                 }
+                Ok(LoopCommand::Teleop(cmd, arm)) => ctl.teleop_command(cmd, arm),
+                Ok(LoopCommand::HomeLeaders) => ctl.request_leader_home(),
                 Err(_) => break,
             }
         }

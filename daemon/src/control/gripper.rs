@@ -66,6 +66,19 @@ impl GripperState {
         self.command.stroke_m = if want_open { self.settings.open_m } else { 0.0 };
     }
 
+    /// Teleop: the leader's stroke and effort as they are (already mapped and capped by the caller); the policy's
+    /// binary state and dwell do not apply to a hand on a handle.
+    pub fn follow_stroke(&mut self, stroke_m: f64, effort_n_m: f64) {
+        self.command.stroke_m = stroke_m;
+        self.command.effort_n_m = effort_n_m;
+        self.open = None;
+    }
+
+    /// The open stroke, m.
+    pub fn open_m(&self) -> f64 {
+        self.settings.open_m
+    }
+
     /// The command to send this tick.
     pub fn command(&self) -> GripperCommand {
         self.command

@@ -24,6 +24,7 @@ pub mod pacer;
 pub mod rt;
 pub mod sim;
 pub mod startup;
+pub mod teleop_io;
 
 use hvla_drivers::arm::commands::{FollowerCommand, disable_all, push_tick_commands};
 use hvla_drivers::arm::{EnableConfig, EnableGate, EnableSequence, Holding, ResetConfirmation, ResetSequence, Step};
@@ -41,9 +42,11 @@ use hvla_safety::supervisor::{
 use nalgebra::Isometry3;
 
 use crate::executor::{Executor, ExecutorInput, ExecutorOutput};
+use crate::teleop::{FollowerMotion, TeleopArmOutput, TeleopArmState, TeleopCommand};
 use crate::trajectory::{ArmTrajectory, JointMotion};
 use arm_io::ArmIo;
 use gripper::GripperState;
+use teleop_io::{TeleopCounters, TeleopLink, TeleopTick};
 
 /// Joints of both arms.
 pub const JOINTS: usize = 12;
@@ -183,6 +186,8 @@ pub struct TickRecord {
     pub ruckig_ns: u64,
     /// Wall time of the projection step (query, QP, checks, encode) when the tick was projected, ns.
     pub qp_ns: Option<u64>,
+    /// Teleop's view of this tick (`hvla teleop` only).
+    pub teleop: Option<TeleopTick>,
 }
 
 impl TickRecord {
@@ -227,6 +232,7 @@ impl TickRecord {
         telemetry_dropped: 0,
         ruckig_ns: 0,
         qp_ns: None,
+        teleop: None,
     };
 }
 
@@ -300,6 +306,9 @@ pub struct ControlLoop {
     pub(crate) last_projected: bool,
     pub(crate) record: TickRecord,
     pub(crate) counters: LoopCounters,
+    /// The leaders (`hvla teleop`): they replace the executor's reference in Track.
+    pub(crate) teleop: Option<Box<TeleopLink>>,
+    pub(crate) teleop_out: [Option<TeleopArmOutput>; 2],
 }
 
 impl std::fmt::Debug for ControlLoop {
@@ -383,6 +392,36 @@ impl ControlLoop {
         self.solver_failure_injected = on;
     }
 
+    /// Attaches the leaders (start-up, before the first tick): from now on Running follows them, not chunks.
+    pub fn attach_teleop(&mut self, link: TeleopLink) {
+        self.teleop = Some(Box::new(link));
+    }
+
+    /// A teleop command for arm `arm` (0 left, 1 right) or both, applied at the next tick (its record says whether
+    /// it was refused). Ignored without leaders.
+    pub fn teleop_command(&mut self, command: TeleopCommand, arm: Option<usize>) {
+        if let Some(t) = self.teleop.as_mut() {
+            t.pending = Some((command, arm));
+        }
+    }
+
+    /// Sends the leaders home (0x191) at the next tick, and back to drag once they are there.
+    pub fn request_leader_home(&mut self) {
+        if let Some(t) = self.teleop.as_mut() {
+            t.home_requested = true;
+        }
+    }
+
+    /// Teleop's totals, with leaders attached.
+    pub fn teleop_counters(&self) -> Option<TeleopCounters> {
+        self.teleop.as_ref().map(|t| t.counters)
+    }
+
+    /// The leaders' readers (counters, emission rate), with leaders attached.
+    pub fn teleop_link(&self) -> Option<&TeleopLink> {
+        self.teleop.as_deref()
+    }
+
     pub fn tick(&mut self, now: MonoTime, operator: Option<OperatorCommand>, deadline_missed: bool) -> &TickRecord {
         let t_ns = now.as_nanos();
         self.counters.ticks += 1;
@@ -395,6 +434,9 @@ impl ControlLoop {
         for arm in &mut self.arms {
             arm.drain();
         }
+        if let Some(t) = self.teleop.as_mut() {
+            t.drain();
+        }
         self.counters.decode_errors = self.arms[0].decode_errors + self.arms[1].decode_errors;
 
         // 2. Feedback → the supervisor's input.
@@ -406,6 +448,16 @@ impl ControlLoop {
         if out.state != State::Running {
             self.executor.clear();
         }
+        // Teleop decides per arm what Track means this tick (the leaders replace the executor).
+        let teleop_tick = match self.teleop.as_mut() {
+            Some(t) => {
+                let running = out.state == State::Running && motion == Motion::Track;
+                let (outputs, tick) = t.step(running, now, &q_meas);
+                self.teleop_out = outputs.map(Some);
+                Some(tick)
+            }
+            None => None,
+        };
 
         // 4. The executor (keeps its clock every tick; follows only in Track).
         let mut rejection = None;
@@ -426,7 +478,7 @@ impl ControlLoop {
         }
         let exec_in = ExecutorInput {
             t_ns,
-            running: motion == Motion::Track,
+            running: motion == Motion::Track && self.teleop.is_none(),
             projected: self.last_projected,
             latency_p95_ns: self.trigger.latency_p95_ns(),
             inference_in_flight: self.trigger.busy(),
@@ -522,6 +574,7 @@ impl ControlLoop {
             telemetry_dropped: self.counters.telemetry_dropped,
             ruckig_ns,
             qp_ns,
+            teleop: teleop_tick,
         };
         &self.record
     }
@@ -669,6 +722,7 @@ impl ControlLoop {
         for i in 0..2 {
             let result = match motion {
                 Motion::Stop => self.otg[i].stop(),
+                Motion::Track if self.teleop.is_some() => self.teleop_reference(i, t_ns),
                 Motion::Track => match exec.reference {
                     Some(r) => {
                         let q: [f64; 6] = std::array::from_fn(|j| r.q_rad[6 * i + j]);
@@ -711,6 +765,70 @@ impl ControlLoop {
             };
         }
         join(&q_r)
+    }
+
+    /// Teleop's Ruckig step for arm `i` this tick: follow the leader (its velocity capped to what the gap allows,
+    /// as for a chunk), move to it at the align speed, stop, or hold.
+    fn teleop_reference(&mut self, i: usize, _t_ns: u64) -> Result<JointMotion, crate::trajectory::TrajectoryError> {
+        let out = self.teleop_out[i];
+        let hold: [f64; 6] = std::array::from_fn(|j| self.q_sent_rad[6 * i + j]);
+        // The leader's angles saturate `teleop.limit_margin_rad` inside the hard limits (outside the projection's
+        // band, which stays the backstop), as the preparer refuses chunk waypoints past the limits: a hand pushing
+        // a leader past its follower's limit asks for the limit, and Ruckig arrives there at rest instead of the
+        // projection braking a reference that runs on.
+        // Approaching the edge, the target's velocity is capped to what stops at the edge with half the
+        // acceleration limit (the other half is the jerk phase's), so the follower slows down with the hand instead
+        // of overshooting a target that stopped.
+        let accel = 0.5 * self.s.accel_rad_s2;
+        let limit_margin_rad = self.teleop.as_ref().map_or(self.s.joint_margin_rad, |t| t.config.limit_margin_rad);
+        let band = |q: [f64; 6], qd: [f64; 6]| -> ([f64; 6], [f64; 6]) {
+            let mut out = (q, qd);
+            for j in 0..6 {
+                let k = 6 * i + j;
+                let edge = limit_margin_rad;
+                let (lo, hi) = (self.q_min_rad[k] + edge, self.q_max_rad[k] - edge);
+                let hi = hi.max(lo);
+                out.0[j] = q[j].clamp(lo, hi);
+                let room = if qd[j] > 0.0 { hi - out.0[j] } else { out.0[j] - lo };
+                let cap = (2.0 * accel * room.max(0.0)).sqrt();
+                out.1[j] = qd[j].clamp(-cap, cap);
+            }
+            out
+        };
+        match out.map(|o| (o.motion, o.gripper)) {
+            Some((FollowerMotion::Track { q_rad, qd_rad_s }, gripper)) => {
+                let (q_rad, qd_rad_s) = band(q_rad, qd_rad_s);
+                if let Some(g) = gripper {
+                    self.grippers[i].follow_stroke(g.stroke_m, g.effort_n_m);
+                }
+                let qd = crate::trajectory::reachable_target_velocity(
+                    self.otg[i].state(),
+                    &q_rad,
+                    &qd_rad_s,
+                    self.s.accel_rad_s2,
+                    self.s.jerk_rad_s3,
+                );
+                // rsruckig 3.0.1 finds no plan for some inputs where the follower must overshoot a target that
+                // stopped at the band edge (ErrorExecutionTimeCalculation, −110). Then this tick brakes on the
+                // velocity interface, which always has a plan, instead of the loop's reset at rest.
+                self.otg[i]
+                    .track(&q_rad, &qd, self.s.lookahead_s, self.s.velocity_rad_s)
+                    .or_else(|_| self.otg[i].stop())
+            }
+            Some((FollowerMotion::Align { q_rad, speed_rad_s }, _)) => {
+                let (q_rad, _) = band(q_rad, [0.0; 6]);
+                self.otg[i].track(&q_rad, &[0.0; 6], self.s.lookahead_s, speed_rad_s.min(self.s.velocity_rad_s))
+            }
+            Some((FollowerMotion::Stop, _)) => self.otg[i].stop(),
+            Some((FollowerMotion::Hold, _)) | None => {
+                self.otg[i].track(&hold, &[0.0; 6], self.s.lookahead_s, self.s.velocity_rad_s)
+            }
+        }
+    }
+
+    /// Whether arm `i` is engaged to its leader this tick (teleop only).
+    pub fn teleop_engaged(&self, i: usize) -> bool {
+        self.teleop_out[i].is_some_and(|o| o.state == TeleopArmState::Engaged)
     }
 
     /// The park pose kept `park_margin_rad` inside the hard limits, and the speed for this tick: the park speed,

@@ -104,6 +104,21 @@ impl SimRig {
         Self::build(config, world, faults, true)
     }
 
+    /// [`SimRig::new`] with the leaders attached (simulated `hvla teleop`): Running follows the world's leaders.
+    pub fn teleop(config: &Config, world: WorldConfig, faults: FaultSchedule) -> Result<SimRig, StartupError> {
+        let mut rig = Self::build(config, world, faults, false)?;
+        let urls = config.buses.leader_buses().map_err(|detail| StartupError::Config { detail })?;
+        let clock: Arc<dyn Clock> = rig.pacer.clock().clone();
+        let network = rig.pacer.world().network().clone();
+        let open = |url| {
+            bus::open(url, clock.clone(), Some(&network)).map_err(|e| StartupError::Config { detail: e.to_string() })
+        };
+        let buses = [open(&urls[0])?, open(&urls[1])?];
+        let profile = config.buses.firmware.map_or(FirmwareProfile::SDK_DEFAULT, FirmwareProfile::for_version);
+        startup::attach_leaders(&mut rig.ctl, &config.teleop, config.gripper.max_effort_n_m, buses, profile);
+        Ok(rig)
+    }
+
     fn build(
         config: &Config,
         world: WorldConfig,

@@ -351,6 +351,8 @@ pub fn build(
         last_projected: false,
         record: TickRecord::EMPTY,
         counters: LoopCounters::default(),
+        teleop: None,
+        teleop_out: [None; 2],
     })
 }
 
@@ -365,4 +367,28 @@ pub fn seed_from_feedback(ctl: &mut ControlLoop) {
             }
         }
     }
+}
+
+/// Attaches the leaders on `buses` to the loop (`hvla teleop`, and simulated teleop runs): from now on Running
+/// follows them through the same Ruckig, projection and sanity checks as a chunk.
+pub fn attach_leaders(
+    ctl: &mut ControlLoop,
+    teleop: &crate::config::TeleopConfig,
+    gripper_max_effort_n_m: f64,
+    buses: [Box<dyn hvla_drivers::bus::Bus>; 2],
+    profile: FirmwareProfile,
+) {
+    let [left, right] = buses;
+    let arms = std::array::from_fn(|i| {
+        crate::teleop::TeleopArm::new(teleop, teleop.mapping(i), gripper_max_effort_n_m, ctl.grippers[i].open_m())
+    });
+    ctl.attach_teleop(super::teleop_io::TeleopLink {
+        config: *teleop,
+        leaders: [super::teleop_io::LeaderIo::new(left, profile), super::teleop_io::LeaderIo::new(right, profile)],
+        arms,
+        homing: super::teleop_io::LeaderHoming::Idle,
+        pending: None,
+        home_requested: false,
+        counters: Default::default(),
+    });
 }

@@ -138,6 +138,38 @@ pub fn check(expect: &Expectation, report: &Report, th: &Thresholds) -> Vec<Stri
             out.push(format!("{k} = {v}, expected ≥ {min}"));
         }
     }
+    let teleop_keys = !expect.teleop_engaged.is_empty()
+        || expect.teleop_first_engaged_after_s.is_some()
+        || expect.teleop_align_speed_max_rad_s.is_some()
+        || expect.teleop_final_states.is_some();
+    match (&report.teleop, teleop_keys) {
+        (None, true) => out.push("teleop expectations on a run without teleop (policy.kind = \"teleop\")".into()),
+        (Some(t), _) => {
+            for arm in &expect.teleop_engaged {
+                if !t.engaged_arms.contains(&arm.as_str()) {
+                    out.push(format!("the {arm} arm never engaged (engaged: {:?})", t.engaged_arms));
+                }
+            }
+            if let Some(after) = expect.teleop_first_engaged_after_s {
+                for (arm, first) in ["left", "right"].iter().zip(t.first_engaged_t_s) {
+                    if let Some(f) = first.filter(|f| *f < after) {
+                        out.push(format!("the {arm} arm engaged at {f} s, expected not before {after} s"));
+                    }
+                }
+            }
+            if let Some(max) = expect.teleop_align_speed_max_rad_s
+                && t.max_align_speed_rad_s > max * 1.01
+            {
+                out.push(format!("max_align_speed_rad_s = {:.4}, expected ≤ {max}", t.max_align_speed_rad_s));
+            }
+            if let Some(want) = &expect.teleop_final_states
+                && (want[0] != t.final_arm_states[0] || want[1] != t.final_arm_states[1])
+            {
+                out.push(format!("teleop ended {:?}, expected {want:?}", t.final_arm_states));
+            }
+        }
+        (None, false) => {}
+    }
     if let Some(max) = expect.chunks_rejected_max
         && report.chunks_rejected > max
     {

@@ -96,6 +96,9 @@ pub enum PolicyKind {
     Demo,
     Chunks,
     None,
+    /// No policy: the world's leaders drive the followers (`hvla teleop`), scripted by `[world.inline.mock]`'s
+    /// `left_leader` / `right_leader`.
+    Teleop,
 }
 
 /// One scripted chunk: observed at `t_obs_s`, handed to the runner's preparation step at `arrive_s`, so late,
@@ -137,6 +140,10 @@ pub struct OperatorEntry {
 pub enum OperatorAction {
     Command(OperatorCommand),
     Speed(f64),
+    /// `align`, `engage`, `disengage` (both arms), or with `:left` / `:right`.
+    Teleop(crate::teleop::TeleopCommand, Option<usize>),
+    /// `home_leaders`: 0x191 to both leaders.
+    HomeLeaders,
 }
 
 impl OperatorEntry {
@@ -147,6 +154,23 @@ impl OperatorEntry {
                 Ok(s) if (0.1..=1.0).contains(&s) => Ok(OperatorAction::Speed(s)),
                 _ => Err(format!("speed:{x} is not allowed: expected speed:<0.1 to 1.0>")),
             };
+        }
+        if c == "home_leaders" {
+            return Ok(OperatorAction::HomeLeaders);
+        }
+        let (name, arm) = match c.split_once(':') {
+            Some((n, "left")) => (n, Some(0)),
+            Some((n, "right")) => (n, Some(1)),
+            _ => (c, None),
+        };
+        let teleop = match name {
+            "align" => Some(crate::teleop::TeleopCommand::Align),
+            "engage" => Some(crate::teleop::TeleopCommand::Engage),
+            "disengage" => Some(crate::teleop::TeleopCommand::Disengage),
+            _ => None,
+        };
+        if let Some(t) = teleop {
+            return Ok(OperatorAction::Teleop(t, arm));
         }
         let cmd = match c {
             "start" => OperatorCommand::Start,
@@ -159,7 +183,8 @@ impl OperatorEntry {
             other => {
                 return Err(format!(
                     "{other:?} is not allowed: expected start, stop, estop, reset, confirm, park, speed:<x>, \
-                     signal:SIGINT or signal:SIGTERM"
+                     signal:SIGINT, signal:SIGTERM, or for teleop align, engage, disengage (each also :left or \
+                     :right) and home_leaders"
                 ));
             }
         };
@@ -205,6 +230,18 @@ pub struct Expectation {
     pub starved_ticks_min: Option<u64>,
     #[serde(default)]
     pub projected_ticks_min: Option<u64>,
+    /// Teleop: arms that must have engaged at least once.
+    #[serde(default)]
+    pub teleop_engaged: Vec<String>,
+    /// Teleop: no arm engages before this time, s (a large leader–follower offset waits).
+    #[serde(default)]
+    pub teleop_first_engaged_after_s: Option<f64>,
+    /// Teleop: the commanded joint speed while aligning stays at or below this (with 1 % for sampling), rad/s.
+    #[serde(default)]
+    pub teleop_align_speed_max_rad_s: Option<f64>,
+    /// Teleop: each arm's state at the end, `[left, right]` (`engaged`, `disengaged`, `waiting`, …).
+    #[serde(default)]
+    pub teleop_final_states: Option<[String; 2]>,
     /// Why an assert above is off (physics: an e-stop sags the arm; bus-off sends nothing).
     #[serde(default)]
     pub why_not: String,

@@ -14,6 +14,7 @@
 pub mod expect;
 pub mod file;
 pub mod report;
+pub mod teleop;
 
 use std::path::Path;
 use std::sync::Arc;
@@ -190,7 +191,13 @@ pub fn run(file: &ScenarioFile, base_dir: &Path) -> Result<Report, ScenarioError
     let contact_config = ContactConfig { collision: config.collision.clone(), ..ContactConfig::default() };
     world.contact = Some(Box::new(CapsuleContact::new(&contact_config).map_err(|e| err("hil_mock contact", &e))?));
     let schedule = FaultSchedule::new(file.faults.clone()).map_err(|e| ScenarioError(e.to_string()))?;
-    let mut rig = match SimRig::with_observations(&config, world, schedule) {
+    let teleop_run = file.policy.kind == PolicyKind::Teleop;
+    let built = if teleop_run {
+        SimRig::teleop(&config, world, schedule)
+    } else {
+        SimRig::with_observations(&config, world, schedule)
+    };
+    let mut rig = match built {
         Ok(rig) => rig,
         // Start-up refusing to enable is an outcome the report describes (SPEC's `refuse_enable`), not an error
         // of the scenario. Start-up queries take simulated time; the refusal is reported at its end.
@@ -214,6 +221,7 @@ pub fn run(file: &ScenarioFile, base_dir: &Path) -> Result<Report, ScenarioError
     let scene = CollisionScene::new(&config.collision, &rig.model).map_err(|e| err("collision", &e))?;
     let mut geometry = Geometry::new(scene, rig.model.clone(), config.workcell());
     let mut m = Measurements::new(dt_s, t0_ns, hard_limits);
+    let mut teleop_m = teleop_run.then(|| teleop::TeleopMeasurements::new(t0_ns));
 
     // The policy side: the same preparer `hvla run` builds, and the runner's validation limits.
     let limits: [JointLimits; 2] = std::array::from_fn(|i| {
@@ -350,6 +358,8 @@ pub fn run(file: &ScenarioFile, base_dir: &Path) -> Result<Report, ScenarioError
                 OperatorAction::Speed(s) => {
                     let _ = rig.ctl.set_speed_scale(s);
                 }
+                OperatorAction::Teleop(cmd, arm) => rig.ctl.teleop_command(cmd, arm),
+                OperatorAction::HomeLeaders => rig.ctl.request_leader_home(),
             }
         }
         let state = rig.ctl.state();
@@ -375,6 +385,9 @@ pub fn run(file: &ScenarioFile, base_dir: &Path) -> Result<Report, ScenarioError
         }
         let measured = measured_q(&rig);
         m.tick(&rec, &mut geometry, &measured, compute_ns);
+        if let Some(t) = teleop_m.as_mut() {
+            t.tick(&rec, file, &operator_times);
+        }
         if rec.exit.is_some() && matches!(rec.state, State::Disabled) {
             break;
         }
@@ -390,11 +403,18 @@ pub fn run(file: &ScenarioFile, base_dir: &Path) -> Result<Report, ScenarioError
 
     let c = *rig.ctl.counters();
     let contacts = rig.pacer.world().contact_events();
+    let mut events = m.report_events();
+    let teleop = teleop_m.map(|t| {
+        let (report, teleop_events) = t.finish();
+        events.extend(teleop_events);
+        events.sort_by(|a, b| a.detected_t_s.total_cmp(&b.detected_t_s));
+        report
+    });
     Ok(Report {
         ticks: c.ticks,
         deadline_misses: c.deadline_misses,
         final_state: final_state.as_str(),
-        events: m.report_events(),
+        events,
         chunks_received: chunks_received.max(c.chunks_received),
         chunks_rejected: c.chunks_rejected + runner_rejections,
         starved_ticks: c.starved_ticks,
@@ -419,6 +439,7 @@ pub fn run(file: &ScenarioFile, base_dir: &Path) -> Result<Report, ScenarioError
         nonfinite_commands: m.nonfinite_commands,
         tracking_error_rms_m: m.tracking_rms_m(),
         tick_compute_p99_s: m.compute_p99_s(),
+        teleop,
     })
 }
 

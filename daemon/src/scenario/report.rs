@@ -58,6 +58,9 @@ pub struct Report {
     pub tracking_error_rms_m: f64,
     /// The only key that differs between two runs of the same file: wall-clock compute time.
     pub tick_compute_p99_s: f64,
+    /// Teleop's keys (`policy.kind = "teleop"` only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub teleop: Option<super::teleop::TeleopReport>,
 }
 
 impl Report {
@@ -101,6 +104,7 @@ impl Report {
             nonfinite_commands: 0,
             tracking_error_rms_m: 0.0,
             tick_compute_p99_s: 0.0,
+            teleop: None,
         }
     }
 }
