@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 use hvla_drivers::protocol::{FirmwareProfile, FirmwareVersion};
 
-use crate::{can_dump, can_tool, check_cmd, ctl_cmd, mock_cmd, run_cmd, scenario_cmd};
+use crate::{can_dump, can_tool, check_cmd, ctl_cmd, mock_cmd, run_cmd, scenario_cmd, teleop_cmd};
 
 /// hvla: the on-robot runtime for the H-VLA policy on AgileX PiPER arms.
 #[derive(Debug, Parser)]
@@ -24,6 +24,14 @@ pub enum Command {
     /// stops, parks, disables and exits 0. Exit 3: the arms are still powered (a fault, or parking
     /// failed); exit 1: it could not start (the message says why).
     Run(run_cmd::RunArgs),
+    /// Teleoperation: the leader arms drive the followers through hvla's safety layer (four buses). Without CONFIG:
+    /// a demo on simulated arms and leaders.
+    ///
+    /// Each follower engages only when its leader is within teleop.engage_tol_rad of it (`hvla ctl align` moves it
+    /// there at ≤ 0.3 rad/s); a stale or jumping leader stops and disengages its follower (`hvla ctl engage` arms it
+    /// again). With teleop.topology = "shared_bus" (the firmware-teleop wiring) hvla only listens and says that its
+    /// safety does not apply. Ctrl-C / SIGTERM park, disable and exit 0; exit 3: the arms are still powered.
+    Teleop(teleop_cmd::TeleopArgs),
     /// Tools for people debugging a PiPER CAN bus.
     #[command(subcommand)]
     Can(CanCommand),
@@ -121,6 +129,7 @@ pub fn run(cli: Cli) -> ExitCode {
         }
         Command::Can(CanCommand::Dump(args)) => can_dump::run(&args),
         Command::Run(args) => run_cmd::run(&args),
+        Command::Teleop(args) => teleop_cmd::run(&args),
         Command::Mock(args) => mock_cmd::run(&args),
         Command::Check(args) => check_cmd::run(&args),
         Command::Ctl(args) => ctl_cmd::run(&args),

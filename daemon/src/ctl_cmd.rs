@@ -15,6 +15,7 @@ use hvla_safety::supervisor::OperatorCommand;
 use serde_json::Value;
 
 use crate::operator::{self, MAX_LINE_BYTES, OperatorRequest, ServerOptions};
+use crate::teleop::TeleopCommand;
 
 /// `hvla ctl`.
 #[derive(Debug, Args)]
@@ -50,6 +51,28 @@ pub enum CtlAction {
         #[arg(allow_negative_numbers = true)]
         scale: f64,
     },
+    /// Teleop: move the follower to its leader at ≤ 0.3 rad/s, then engage.
+    Align {
+        /// `left` or `right`; both when absent.
+        arm: Option<CtlArm>,
+    },
+    /// Teleop: arm a disengaged follower again (it engages once within the tolerance of its leader).
+    Engage { arm: Option<CtlArm> },
+    /// Teleop: let go of the follower: it stops and holds.
+    Disengage { arm: Option<CtlArm> },
+    /// Teleop: send the leaders home (0x191); they return to drag once there.
+    HomeLeaders,
+}
+
+/// An arm named on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum CtlArm {
+    Left,
+    Right,
+}
+
+fn arm_index(arm: Option<CtlArm>) -> Option<usize> {
+    arm.map(|a| if a == CtlArm::Left { 0 } else { 1 })
 }
 
 impl CtlAction {
@@ -64,6 +87,10 @@ impl CtlAction {
             CtlAction::Confirm => OperatorRequest::Command(OperatorCommand::Confirm),
             CtlAction::Park => OperatorRequest::Command(OperatorCommand::Park),
             CtlAction::Speed { scale } => OperatorRequest::Speed(scale),
+            CtlAction::Align { arm } => OperatorRequest::Teleop(TeleopCommand::Align, arm_index(arm)),
+            CtlAction::Engage { arm } => OperatorRequest::Teleop(TeleopCommand::Engage, arm_index(arm)),
+            CtlAction::Disengage { arm } => OperatorRequest::Teleop(TeleopCommand::Disengage, arm_index(arm)),
+            CtlAction::HomeLeaders => OperatorRequest::HomeLeaders,
         }
     }
 }

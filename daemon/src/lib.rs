@@ -19,4 +19,5 @@ pub mod scenario;
 pub mod scenario_cmd;
 pub mod telemetry;
 pub mod teleop;
+pub mod teleop_cmd;
 pub mod trajectory;

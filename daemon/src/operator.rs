@@ -16,6 +16,13 @@
 //! | `{"cmd":"confirm"}`                   | confirm the e-stop reset: the arms lose power and drop, re-enable   |
 //! | `{"cmd":"park"}`                      | shut down: park, disable, exit                                      |
 //! | `{"cmd":"speed","scale":0.5}`         | the speed override (the chunk clock's rate), 0.1–1.0                |
+//! | `{"cmd":"align","arm":"left"}`        | teleop: move the follower(s) to the leader at ≤ 0.3 rad/s, engage   |
+//! | `{"cmd":"engage"}`                    | teleop: arm again after a disengage (engages within the tolerance)  |
+//! | `{"cmd":"disengage"}`                 | teleop: let go of the follower(s): they stop and hold               |
+//! | `{"cmd":"home_leaders"}`              | teleop: 0x191, the leaders drive themselves home, then back to drag |
+//!
+//! The teleop commands take an optional `"arm"` (`"left"` or `"right"`; both when absent) and are refused by
+//! `hvla run` (no leaders).
 //!
 //! Replies:
 //!
@@ -80,6 +87,8 @@ use hvla_safety::supervisor::{Exit, OperatorCommand, ProtectiveStop};
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value, json};
 
+use crate::teleop::TeleopCommand;
+
 pub use server::{OperatorServer, ServerStats};
 
 /// The socket's file name inside `$XDG_RUNTIME_DIR`.
@@ -104,7 +113,12 @@ const COMMANDS: [(&str, OperatorCommand); 6] = [
 ];
 
 /// Every `cmd` the protocol knows, for error messages.
-const COMMAND_LIST: &str = "status, start, stop, estop, reset, confirm, park, speed";
+const COMMAND_LIST: &str =
+    "status, start, stop, estop, reset, confirm, park, speed, align, engage, disengage, home_leaders";
+
+/// The teleop commands by their protocol name.
+const TELEOP_COMMANDS: [(&str, TeleopCommand); 3] =
+    [("align", TeleopCommand::Align), ("engage", TeleopCommand::Engage), ("disengage", TeleopCommand::Disengage)];
 
 /// What a client asked for.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -115,6 +129,10 @@ pub enum OperatorRequest {
     Command(OperatorCommand),
     /// `{"cmd":"speed","scale":S}`, S already checked to lie in [`SPEED_SCALE_MIN`]..=[`SPEED_SCALE_MAX`].
     Speed(f64),
+    /// `align`, `engage` or `disengage`, for one arm (0 left, 1 right) or both.
+    Teleop(TeleopCommand, Option<usize>),
+    /// `{"cmd":"home_leaders"}`.
+    HomeLeaders,
 }
 
 impl OperatorRequest {
@@ -138,15 +156,22 @@ impl OperatorRequest {
                 return Err(format!("the request has no \"cmd\"; send e.g. {{\"cmd\":\"status\"}} ({COMMAND_LIST})"));
             }
         };
+        let teleop = TELEOP_COMMANDS.iter().find(|(name, _)| *name == cmd).map(|(_, c)| *c);
         let request = match cmd {
             "status" => OperatorRequest::Status,
             "speed" => OperatorRequest::Speed(parse_scale(&object)?),
+            "home_leaders" => OperatorRequest::HomeLeaders,
+            _ if let Some(t) = teleop => OperatorRequest::Teleop(t, parse_arm(&object)?),
             _ => match COMMANDS.iter().find(|(name, _)| *name == cmd) {
                 Some((_, command)) => OperatorRequest::Command(*command),
                 None => return Err(format!("unknown command {cmd:?}; expected one of {COMMAND_LIST}")),
             },
         };
-        let allowed: &[&str] = if cmd == "speed" { &["cmd", "scale"] } else { &["cmd"] };
+        let allowed: &[&str] = match cmd {
+            "speed" => &["cmd", "scale"],
+            _ if teleop.is_some() => &["cmd", "arm"],
+            _ => &["cmd"],
+        };
         if let Some(key) = object.keys().find(|k| !allowed.contains(&k.as_str())) {
             let keys = allowed.iter().map(|k| format!("\"{k}\"")).collect::<Vec<_>>().join(" and ");
             return Err(format!("unknown key {key:?} in a {cmd} request; it takes only {keys}"));
@@ -161,7 +186,21 @@ impl OperatorRequest {
             OperatorRequest::Status => json!({"cmd": "status"}).to_string(),
             OperatorRequest::Speed(scale) => json!({"cmd": "speed", "scale": scale}).to_string(),
             OperatorRequest::Command(command) => json!({"cmd": command_name(command)}).to_string(),
+            OperatorRequest::HomeLeaders => json!({"cmd": "home_leaders"}).to_string(),
+            OperatorRequest::Teleop(command, arm) => match arm {
+                Some(i) => json!({"cmd": command.as_str(), "arm": (if i == 0 { "left" } else { "right" })}).to_string(),
+                None => json!({"cmd": command.as_str()}).to_string(),
+            },
         }
+    }
+}
+
+fn parse_arm(object: &Map<String, Value>) -> Result<Option<usize>, String> {
+    match object.get("arm") {
+        None => Ok(None),
+        Some(Value::String(a)) if a == "left" => Ok(Some(0)),
+        Some(Value::String(a)) if a == "right" => Ok(Some(1)),
+        Some(other) => Err(format!("\"arm\" must be \"left\" or \"right\" (or absent for both), not {other}")),
     }
 }
 
@@ -307,6 +346,31 @@ pub struct StatusSnapshot {
     pub speed_scale: f64,
     /// How the process will end, once the supervisor has decided.
     pub exit: Option<ExitStatus>,
+    /// Teleop (`hvla teleop` only): each arm's state and its leader.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub teleop: Option<TeleopStatus>,
+}
+
+/// Both arms' teleop.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TeleopStatus {
+    pub left: TeleopArmStatus,
+    pub right: TeleopArmStatus,
+    /// The leaders are driving themselves home (0x191).
+    pub leaders_homing: bool,
+}
+
+/// One arm's teleop.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TeleopArmStatus {
+    /// `idle`, `waiting`, `aligning`, `engaged` or `disengaged`.
+    pub state: String,
+    /// Why it disengaged (`leader_stale`, `leader_jump`, `operator`).
+    pub reason: Option<String>,
+    /// Age of the leader's newest state, ms (`null`: none yet).
+    pub leader_age_ms: Option<f64>,
+    /// |q_leader − q_cmd|∞, rad (what `align` would close).
+    pub offset_rad: Option<f64>,
 }
 
 /// Both followers.

@@ -40,6 +40,7 @@ use crate::control::arm_io::ArmIo;
 use crate::control::driver::{LoopCommand, RunEnd, run_ticks};
 use crate::control::pacer::WallPacer;
 use crate::control::startup::{self, LoopConfig, LoopLinks};
+use crate::control::teleop_io::TeleopCounters;
 use crate::control::{LoopCounters, SharedFlags, TickRecord, rt};
 use crate::operator::{
     ArmStatus, ArmsStatus, ExitStatus, LoopStatus, OperatorReply, OperatorRequest, OperatorServer, PendingRequest,
@@ -112,6 +113,38 @@ impl PolicyBackend for DemoWatch {
     }
 }
 
+/// What moves the followers while the pair is Running.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum Mode {
+    /// The policy runner's chunks (`hvla run`).
+    Policy,
+    /// The leaders (`hvla teleop`). `demo_s`: the in-process demo's script aligns both followers to their leaders
+    /// once Running and parks after this long.
+    Teleop { demo_s: Option<f64> },
+}
+
+/// No inferences (teleop): the executor never runs, so nothing asks.
+#[derive(Debug, Clone, Copy)]
+struct NoInference;
+
+impl crate::control::InferenceRequests for NoInference {
+    fn request(&self, _t_trigger_ns: u64) {}
+    fn busy(&self) -> bool {
+        false
+    }
+    fn latency_p95_ns(&self) -> Option<u64> {
+        None
+    }
+}
+
+/// `hvla teleop` over an already loaded config (the teleop command's entry).
+pub(crate) fn run_teleop(config: &Config, args: &RunArgs, demo_s: Option<f64>) -> ExitCode {
+    match run_with(config, args, Mode::Teleop { demo_s }) {
+        Ok(code) => code,
+        Err(e) => fail(e),
+    }
+}
+
 fn fail(message: impl std::fmt::Display) -> ExitCode {
     tracing::error!("{message}");
     ExitCode::from(1)
@@ -133,7 +166,7 @@ pub fn run(args: &RunArgs) -> ExitCode {
     {
         return fail(format!("--speed-scale {s} is not allowed: expected 0.1 to 1.0"));
     }
-    match run_with(&config, args) {
+    match run_with(&config, args, Mode::Policy) {
         Ok(code) => code,
         Err(e) => fail(e),
     }
@@ -225,55 +258,33 @@ fn start_camera(
         .map_err(|e| format!("cannot start the camera thread: {e}"))
 }
 
-/// Everything the status line and the summary need from the control thread's records.
-struct Watch {
-    ticks: u64,
-    deadline_misses: u64,
-    chunks_received: u64,
-    chunks_rejected: u64,
-    state: Option<State>,
-    enable_refused: Option<Transition>,
-    was_running: bool,
-    /// Tick compute and wake-up lateness over the whole run, ns (fixed memory, 3 significant digits).
-    compute_ns: Histogram<u64>,
-    wake_late_ns: Histogram<u64>,
+/// The policy side of `hvla run`: the observation builder, the IK preparer, the backend and its runner, the camera.
+struct PolicySide {
+    handle: hvla_policy::runner::RunnerHandle,
+    preparer_handle: crate::preparer::PreparerHandle,
+    demo_done: Arc<AtomicBool>,
+    camera_thread: Option<thread::JoinHandle<()>>,
+    camera_stop: Arc<AtomicBool>,
 }
 
-fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
-    let clock: Arc<dyn Clock> = Arc::new(MonotonicClock);
-    let in_process = config.in_process();
-    let world = if in_process { Some(WorldThread::start(config, clock.clone())?) } else { None };
-    let network = world.as_ref().map(|w| w.network.clone());
-    let profile = config.buses.firmware.map_or(FirmwareProfile::SDK_DEFAULT, FirmwareProfile::for_version);
-    let mut rx_threads = Vec::new();
-    let mut open = |url| -> Result<Box<dyn Bus>, String> {
-        let opened = bus::open_with_link(url, clock.clone(), network.as_deref()).map_err(|e| e.to_string())?;
-        rx_threads.extend(opened.rx_thread);
-        Ok(opened.bus)
-    };
-    let mut arms = [ArmIo::new(open(&config.buses.left)?, profile), ArmIo::new(open(&config.buses.right)?, profile)];
-    let lc = LoopConfig::from_config(config);
-    let operator = bind_operator(args, in_process)?;
+type PolicyLinks = (
+    PolicySide,
+    hvla_policy::handoff::ChunkConsumer,
+    hvla_policy::runner::InferenceTrigger,
+    hvla_policy::frames::StateSampleSender,
+);
 
-    // Start-up (allocation allowed): queries, models, limits.
-    let results = startup::query_arms(&mut arms, &mut WallPacer, &lc).map_err(|e| e.to_string())?;
-    let (facts, model) =
-        startup::arm_facts(&results, &lc, &|v| startup::load_model(config, v)).map_err(|e| e.to_string())?;
-    for (i, f) in facts.iter().enumerate() {
-        tracing::info!(
-            arm = ["left", "right"][i],
-            firmware = %f.results.firmware,
-            gripper_max_stroke_m = f.results.gripper_max_stroke_m,
-            "{} arm: firmware {}, gripper max stroke {:.3} m",
-            ["left", "right"][i],
-            f.results.firmware,
-            f.results.gripper_max_stroke_m
-        );
-    }
-
+fn start_policy(
+    config: &Config,
+    facts: &[startup::ArmFacts; 2],
+    model: &hvla_safety::kinematics::ArmModel,
+    world: Option<&WorldThread>,
+    clock: Arc<dyn Clock>,
+    store: &Arc<FrameStore>,
+    flags: &Arc<SharedFlags>,
+) -> Result<PolicyLinks, String> {
+    let in_process = world.is_some();
     // The policy: observation builder, preparer, backend, runner.
-    let flags = Arc::new(SharedFlags::default());
-    let store = Arc::new(FrameStore::new());
     let (state_tx, state_rx) = state_sample_channel(256);
     let cam_T_base = config.cam_T_bases();
     let observations = ObservationBuilder::new(store.clone(), Some(state_rx), cam_T_base, ObservationConfig::default());
@@ -336,19 +347,93 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
         }
     };
 
+    Ok((
+        PolicySide { handle: parts.handle, preparer_handle, demo_done, camera_thread, camera_stop },
+        parts.consumer,
+        parts.trigger,
+        state_tx,
+    ))
+}
+
+/// Everything the status line and the summary need from the control thread's records.
+struct Watch {
+    ticks: u64,
+    deadline_misses: u64,
+    chunks_received: u64,
+    chunks_rejected: u64,
+    state: Option<State>,
+    enable_refused: Option<Transition>,
+    was_running: bool,
+    /// Tick compute and wake-up lateness over the whole run, ns (fixed memory, 3 significant digits).
+    compute_ns: Histogram<u64>,
+    wake_late_ns: Histogram<u64>,
+}
+
+fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, String> {
+    let clock: Arc<dyn Clock> = Arc::new(MonotonicClock);
+    let in_process = config.in_process();
+    let world = if in_process { Some(WorldThread::start(config, clock.clone())?) } else { None };
+    let network = world.as_ref().map(|w| w.network.clone());
+    let profile = config.buses.firmware.map_or(FirmwareProfile::SDK_DEFAULT, FirmwareProfile::for_version);
+    let mut rx_threads = Vec::new();
+    let mut open = |url| -> Result<Box<dyn Bus>, String> {
+        let opened = bus::open_with_link(url, clock.clone(), network.as_deref()).map_err(|e| e.to_string())?;
+        rx_threads.extend(opened.rx_thread);
+        Ok(opened.bus)
+    };
+    let mut arms = [ArmIo::new(open(&config.buses.left)?, profile), ArmIo::new(open(&config.buses.right)?, profile)];
+    let lc = LoopConfig::from_config(config);
+    let operator = bind_operator(args, in_process)?;
+
+    // Start-up (allocation allowed): queries, models, limits.
+    let results = startup::query_arms(&mut arms, &mut WallPacer, &lc).map_err(|e| e.to_string())?;
+    let (facts, model) =
+        startup::arm_facts(&results, &lc, &|v| startup::load_model(config, v)).map_err(|e| e.to_string())?;
+    for (i, f) in facts.iter().enumerate() {
+        tracing::info!(
+            arm = ["left", "right"][i],
+            firmware = %f.results.firmware,
+            gripper_max_stroke_m = f.results.gripper_max_stroke_m,
+            "{} arm: firmware {}, gripper max stroke {:.3} m",
+            ["left", "right"][i],
+            f.results.firmware,
+            f.results.gripper_max_stroke_m
+        );
+    }
+
+    let flags = Arc::new(SharedFlags::default());
+    let store = Arc::new(FrameStore::new());
+    let teleop = matches!(mode, Mode::Teleop { .. });
+    let (policy, links) = if teleop {
+        // No runner: the leaders replace the executor; the hand-off and the trigger are inert.
+        let (_publisher, consumer) = hvla_policy::handoff::chunk_handoff();
+        (None, (consumer, Box::new(NoInference) as Box<dyn crate::control::InferenceRequests>, None))
+    } else {
+        let (side, consumer, trigger, state_tx) =
+            start_policy(config, &facts, &model, world.as_ref(), clock.clone(), &store, &flags)?;
+        (Some(side), (consumer, Box::new(trigger) as Box<dyn crate::control::InferenceRequests>, Some(state_tx)))
+    };
+
     // The loop.
     let gates = startup::gates(config, clock.clone()).map_err(|e| e.to_string())?;
     let (telemetry_tx, mut telemetry_rx) = rtrb::RingBuffer::<TickRecord>::new(2048);
-    let links = LoopLinks {
-        consumer: parts.consumer,
-        trigger: Box::new(parts.trigger),
-        state_tx: Some(state_tx),
-        telemetry: Some(telemetry_tx),
-        flags: flags.clone(),
-    };
+    let (consumer, trigger, state_tx) = links;
+    let links = LoopLinks { consumer, trigger, state_tx, telemetry: Some(telemetry_tx), flags: flags.clone() };
     let mut ctl = startup::build(&lc, arms, &facts, model, gates, links).map_err(|e| e.to_string())?;
     startup::seed_from_feedback(&mut ctl);
-    for line in preflight(config, args, &ctl, &facts, &store) {
+    if teleop {
+        let urls = config.buses.leader_buses()?;
+        let buses = [open(&urls[0])?, open(&urls[1])?];
+        startup::attach_leaders(&mut ctl, &config.teleop, config.gripper.max_effort_n_m, buses, profile);
+    }
+    if teleop {
+        // 100 ms of the leaders' frames, so the pre-flight list says whether they emit, and how fast.
+        for _ in 0..20 {
+            thread::sleep(Duration::from_millis(5));
+            ctl.drain_leaders();
+        }
+    }
+    for line in preflight(config, args, &ctl, &facts, policy.as_ref().map(|_| store.as_ref())) {
         crate::logging::report(&line);
     }
     if let Some(s) = args.speed_scale {
@@ -370,7 +455,7 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
     }
     let control = thread::Builder::new()
         .name("hvla-control".into())
-        .spawn(move || -> Result<(RunEnd, LoopCounters, bool), String> {
+        .spawn(move || -> Result<(RunEnd, LoopCounters, Option<TeleopCounters>, bool), String> {
             let mut rt_ok = false;
             if want_rt {
                 match rt::apply(&rt_request) {
@@ -382,7 +467,7 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
                 tracing::warn!("real-time set-up skipped (--no-rt); jitter is non-RT");
             }
             let end = run_ticks(&mut ctl, &mut WallPacer, &mut inbox_rx, None);
-            Ok((end, *ctl.counters(), rt_ok))
+            Ok((end, *ctl.counters(), ctl.teleop_counters(), rt_ok))
         })
         .map_err(|e| format!("cannot start the control thread: {e}"))?;
 
@@ -432,6 +517,11 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
     let mut sent_enable = false;
     let mut sent_run = false;
     let mut sent_park = false;
+    // The in-process teleop demo: align once Running, park after its time.
+    let mut sent_align = false;
+    let mut running_since: Option<Instant> = None;
+    let mut teleop_in_flight: VecDeque<PendingRequest> = VecDeque::new();
+    let mut teleop_states: Option<[crate::teleop::TeleopArmState; 2]> = None;
     let mut signals_seen = 0u32;
     let mut last: Option<TickRecord> = None;
     let mut reported = std::collections::BTreeSet::new();
@@ -466,6 +556,29 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
                 }
                 if rec.state == State::Running {
                     watch.was_running = true;
+                    running_since.get_or_insert_with(Instant::now);
+                } else if rec.state != State::Running && sent_align {
+                    // A transient stop lets go of the followers: the demo aligns them again once Running.
+                    sent_align = false;
+                }
+                if let Some(t) = &rec.teleop {
+                    log_teleop(t, &mut teleop_states, started);
+                    if let Some((cmd, arm)) = t.command
+                        && let Some(pending) = teleop_in_flight.pop_front()
+                    {
+                        let which = arm.map_or("both arms", |i| ["the left arm", "the right arm"][i.min(1)]);
+                        pending.answer(match t.command_refused {
+                            Some(reason) => OperatorReply::Refused { reason: format!("{}: {reason}", cmd.as_str()) },
+                            None => OperatorReply::Accepted {
+                                detail: format!(
+                                    "{} for {which}; teleop is left {}, right {}",
+                                    cmd.as_str(),
+                                    t.arms[0].as_str(),
+                                    t.arms[1].as_str()
+                                ),
+                            },
+                        });
+                    }
                 }
                 watch.ticks += 1;
                 watch.deadline_misses += u64::from(rec.deadline_missed);
@@ -504,6 +617,26 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
                                 speed_scale = s;
                                 pending.answer(OperatorReply::Accepted { detail: format!("speed scale {s}") });
                             }
+                            Err(_) => pending.answer(OperatorReply::Refused { reason: INBOX_FULL.into() }),
+                        },
+                        OperatorRequest::Teleop(..) | OperatorRequest::HomeLeaders if !teleop => {
+                            pending.answer(OperatorReply::Refused {
+                                reason: "hvla run drives the arms with the policy; align, engage, disengage and \
+                                         home_leaders are for hvla teleop"
+                                    .into(),
+                            })
+                        }
+                        OperatorRequest::Teleop(cmd, arm) => match inbox_tx.push(LoopCommand::Teleop(cmd, arm)) {
+                            Ok(()) => {
+                                operator_active = true;
+                                teleop_in_flight.push_back(pending);
+                            }
+                            Err(_) => pending.answer(OperatorReply::Refused { reason: INBOX_FULL.into() }),
+                        },
+                        OperatorRequest::HomeLeaders => match inbox_tx.push(LoopCommand::HomeLeaders) {
+                            Ok(()) => pending.answer(OperatorReply::Accepted {
+                                detail: "home_leaders: 0x191 sent to both leaders; they return to drag once home".into(),
+                            }),
                             Err(_) => pending.answer(OperatorReply::Refused { reason: INBOX_FULL.into() }),
                         },
                         OperatorRequest::Command(cmd) => match inbox_tx.push(LoopCommand::Operator(cmd)) {
@@ -549,8 +682,22 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
                     push(&mut inbox_tx, &mut in_flight, OperatorCommand::Signal);
                     sent_park = true;
                 }
-                Some(State::Running) if !sent_park && demo_done.load(Ordering::Acquire) => {
+                Some(State::Running) if !sent_park && policy.as_ref().is_some_and(|p| p.demo_done.load(Ordering::Acquire)) => {
                     tracing::info!("the demo script is done; parking");
+                    push(&mut inbox_tx, &mut in_flight, OperatorCommand::Park);
+                    sent_park = true;
+                }
+                Some(State::Running) if !sent_park && !sent_align && matches!(mode, Mode::Teleop { demo_s: Some(_) }) => {
+                    tracing::info!("teleop demo: aligning both followers to their leaders (≤ {} rad/s)", config.teleop.align_speed_rad_s);
+                    if inbox_tx.push(LoopCommand::Teleop(crate::teleop::TeleopCommand::Align, None)).is_ok() {
+                        sent_align = true;
+                    }
+                }
+                Some(State::Running)
+                    if !sent_park
+                        && matches!(mode, Mode::Teleop { demo_s: Some(d) } if running_since.is_some_and(|t| t.elapsed().as_secs_f64() >= d)) =>
+                {
+                    tracing::info!("the teleop demo is done; parking");
                     push(&mut inbox_tx, &mut in_flight, OperatorCommand::Park);
                     sent_park = true;
                 }
@@ -567,7 +714,7 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
             }
             // The runner's failures, each reason once with its message (the summary counts them all); latencies to
             // telemetry.
-            while let Ok(event) = parts.handle.events().try_recv() {
+            while let Some(Ok(event)) = policy.as_ref().map(|p| p.handle.events().try_recv()) {
                 if let Ok(handoff) = &event.outcome {
                     telemetry.observe_policy_latency_ns(handoff.latency_ns);
                 }
@@ -580,7 +727,7 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
             if Instant::now() >= next_status {
                 next_status += status_every;
                 if let Some(rec) = &last {
-                    let stats = parts.handle.stats();
+                    let stats = policy.as_ref().map(|p| p.handle.stats()).unwrap_or_default();
                     let track = |i: usize| {
                         (0..6).map(|j| (rec.q_cmd_rad[6 * i + j] - rec.q_meas_rad[6 * i + j]).abs()).fold(0.0, f64::max)
                     };
@@ -614,6 +761,21 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
                         rec.sigma,
                         stop,
                     );
+                    if let Some(t) = &rec.teleop {
+                        let arm = |i: usize| {
+                            let age = t.leader_age_ns[i].map_or("-".to_string(), |ns| format!("{:.0} ms", ns as f64 * 1e-6));
+                            format!("{} (leader age {age})", t.arms[i].as_str())
+                        };
+                        tracing::info!(
+                            target: "hvla::status",
+                            teleop_left = t.arms[0].as_str(),
+                            teleop_right = t.arms[1].as_str(),
+                            "{t_s:8.3} s  teleop L {}  R {}{}",
+                            arm(0),
+                            arm(1),
+                            if t.homing { "  leaders homing" } else { "" }
+                        );
+                    }
                 }
             }
         }
@@ -654,13 +816,19 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
         Vec::new()
     };
     drop(metrics);
-    camera_stop.store(true, Ordering::Release);
-    let runner_stats = parts.handle.shutdown();
-    if let Some(t) = camera_thread {
-        let _ = t.join();
-    }
+    let (runner_stats, preparer_handle) = match policy {
+        Some(p) => {
+            p.camera_stop.store(true, Ordering::Release);
+            let stats = p.handle.shutdown();
+            if let Some(t) = p.camera_thread {
+                let _ = t.join();
+            }
+            (Some(stats), Some(p.preparer_handle))
+        }
+        None => (None, None),
+    };
     drop(world);
-    let (end, counters, rt_ok) = outcome?;
+    let (end, counters, teleop_counters, rt_ok) = outcome?;
     let _ = std::io::stdout().flush();
 
     // The closing summary.
@@ -668,7 +836,7 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
         |h: &Histogram<u64>, p: f64| -> f64 { if h.is_empty() { 0.0 } else { h.value_at_quantile(p) as f64 * 1e-3 } };
     let pct = |p: f64| pct_of(&watch.compute_ns, p);
     let late = |p: f64| pct_of(&watch.wake_late_ns, p);
-    crate::logging::report("hvla run: summary");
+    crate::logging::report(if teleop { "hvla teleop: summary" } else { "hvla run: summary" });
     crate::logging::report(&format!(
         "  ticks {} ({:.1} s), deadline misses {}, real-time {}",
         end.ticks,
@@ -690,10 +858,18 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
         late(1.0),
         kernel_release()
     ));
-    crate::logging::report(&format!(
-        "  chunks received {}, rejected {}, inference requests {}, starved ticks {}",
-        counters.chunks_received, counters.chunks_rejected, counters.inference_requests, counters.starved_ticks
-    ));
+    if !teleop {
+        crate::logging::report(&format!(
+            "  chunks received {}, rejected {}, inference requests {}, starved ticks {}",
+            counters.chunks_received, counters.chunks_rejected, counters.inference_requests, counters.starved_ticks
+        ));
+    }
+    if let Some(t) = teleop_counters {
+        crate::logging::report(&format!(
+            "  teleop: engaged {}, disengaged (leader stale {}, leader jump {}, operator {}), leader-home requests {}",
+            t.engaged, t.disengaged_stale, t.disengaged_jump, t.disengaged_operator, t.home_requests
+        ));
+    }
     crate::logging::report(&format!(
         "  projected ticks {}, accel-relaxed {}, jerk-relaxed {}, projection failures {}, sanity rejects {}",
         counters.projected_ticks,
@@ -702,19 +878,21 @@ fn run_with(config: &Config, args: &RunArgs) -> Result<ExitCode, String> {
         counters.projection_failures,
         counters.sanity_rejects
     ));
-    crate::logging::report(&format!(
-        "  policy latency p50 {}, p95 {}; runner errors {:?}",
-        runner_stats.latency_p50_ns.map_or("-".into(), |ns| format!("{:.1} ms", ns as f64 * 1e-6)),
-        runner_stats.latency_p95_ns.map_or("-".into(), |ns| format!("{:.1} ms", ns as f64 * 1e-6)),
-        runner_stats.errors
-    ));
-    let prep = preparer_handle.counters();
-    crate::logging::report(&format!(
-        "  IK: chunks {}, prepared {}, near-singular chunks {}",
-        prep.ik.chunks,
-        prep.ik.prepared,
-        prep.near_singular_chunks()
-    ));
+    if let (Some(runner_stats), Some(preparer_handle)) = (runner_stats, preparer_handle) {
+        crate::logging::report(&format!(
+            "  policy latency p50 {}, p95 {}; runner errors {:?}",
+            runner_stats.latency_p50_ns.map_or("-".into(), |ns| format!("{:.1} ms", ns as f64 * 1e-6)),
+            runner_stats.latency_p95_ns.map_or("-".into(), |ns| format!("{:.1} ms", ns as f64 * 1e-6)),
+            runner_stats.errors
+        ));
+        let prep = preparer_handle.counters();
+        crate::logging::report(&format!(
+            "  IK: chunks {}, prepared {}, near-singular chunks {}",
+            prep.ik.chunks,
+            prep.ik.prepared,
+            prep.near_singular_chunks()
+        ));
+    }
     for path in &flight_files {
         crate::logging::report(&format!("  flight recorder written: {}", path.display()));
     }
@@ -783,6 +961,37 @@ fn log_transition(t: &Transition, started: Instant) {
     );
 }
 
+/// Logs each arm's teleop state change once (engaged, waiting, aligning, disengaged and why).
+fn log_teleop(
+    t: &crate::control::teleop_io::TeleopTick,
+    last: &mut Option<[crate::teleop::TeleopArmState; 2]>,
+    started: Instant,
+) {
+    use crate::teleop::TeleopArmState;
+    for i in 0..2 {
+        if last.is_some_and(|l| l[i] == t.arms[i]) {
+            continue;
+        }
+        let arm = ["left", "right"][i];
+        let t_s = started.elapsed().as_secs_f64();
+        match t.arms[i] {
+            TeleopArmState::Disengaged(reason) => tracing::warn!(
+                target: "hvla::teleop",
+                arm,
+                state = "disengaged",
+                reason = reason.as_str(),
+                t_s,
+                "teleop {arm}: disengaged ({}); the follower stopped and holds — `hvla ctl engage {arm}` or `align {arm}` to arm it again",
+                reason.as_str()
+            ),
+            state => {
+                tracing::info!(target: "hvla::teleop", arm, state = state.as_str(), t_s, "teleop {arm}: {}", state.as_str())
+            }
+        }
+    }
+    *last = Some(t.arms);
+}
+
 const INBOX_FULL: &str = "the control loop's command inbox is full; retry in a moment";
 
 fn operator_command_name(cmd: OperatorCommand) -> &'static str {
@@ -842,6 +1051,20 @@ fn status_snapshot(last: Option<&TickRecord>, watch: &Watch, started: Instant, s
     s.protective_stop = r.protective_stop.as_ref().map(ProtectiveStopStatus::from);
     s.awaiting_reset_confirmation = r.awaiting_reset_confirmation;
     s.exit = r.exit.map(ExitStatus::from);
+    s.teleop = r.teleop.map(|t| {
+        let arm = |i: usize| crate::operator::TeleopArmStatus {
+            state: t.arms[i].as_str().to_string(),
+            reason: match t.arms[i] {
+                crate::teleop::TeleopArmState::Disengaged(reason) => Some(reason.as_str().to_string()),
+                _ => None,
+            },
+            leader_age_ms: t.leader_age_ns[i].map(|ns| ns as f64 * 1e-6),
+            offset_rad: t.leader_age_ns[i].map(|_| {
+                (0..6).map(|j| (t.leader_q_rad[6 * i + j] - r.q_cmd_rad[6 * i + j]).abs()).fold(0.0, f64::max)
+            }),
+        };
+        crate::operator::TeleopStatus { left: arm(0), right: arm(1), leaders_homing: t.homing }
+    });
     s
 }
 
@@ -857,9 +1080,9 @@ fn preflight(
     args: &RunArgs,
     ctl: &crate::control::ControlLoop,
     facts: &[startup::ArmFacts; 2],
-    store: &FrameStore,
+    store: Option<&FrameStore>,
 ) -> Vec<String> {
-    let mut out = vec!["hvla run: pre-flight".to_string()];
+    let mut out = vec![if store.is_some() { "hvla run: pre-flight" } else { "hvla teleop: pre-flight" }.to_string()];
     let names = ["left", "right"];
     out.push(format!(
         "  firmware: left {}, right {} (zero variant {:?})",
@@ -884,20 +1107,42 @@ fn preflight(
         }
     };
     out.push(format!("  calibration: {calibration}"));
-    // The camera thread started before this: wait briefly for its first frame.
-    let waited = Instant::now();
-    while store.latest(CameraId::High).is_none() && waited.elapsed() < Duration::from_secs(2) {
-        thread::sleep(Duration::from_millis(10));
+    if let Some(store) = store {
+        // The camera thread started before this: wait briefly for its first frame.
+        let waited = Instant::now();
+        while store.latest(CameraId::High).is_none() && waited.elapsed() < Duration::from_secs(2) {
+            thread::sleep(Duration::from_millis(10));
+        }
+        out.push(match store.latest(CameraId::High) {
+            Some(f) => format!(
+                "  cameras: cam_high {}×{} delivering (first frame after {} ms); wrist cameras not connected (masked)",
+                f.width_px(),
+                f.height_px(),
+                waited.elapsed().as_millis()
+            ),
+            None => {
+                "  cameras: cam_high has delivered no frame in 2 s (the policy will report camera_lost)".to_string()
+            }
+        });
     }
-    out.push(match store.latest(CameraId::High) {
-        Some(f) => format!(
-            "  cameras: cam_high {}×{} delivering (first frame after {} ms); wrist cameras not connected (masked)",
-            f.width_px(),
-            f.height_px(),
-            waited.elapsed().as_millis()
-        ),
-        None => "  cameras: cam_high has delivered no frame in 2 s (the policy will report camera_lost)".to_string(),
-    });
+    if let Some(link) = ctl.teleop_link() {
+        for (i, l) in link.leaders.iter().enumerate() {
+            let c = l.bus.counters();
+            let rate = l.reader.emission_rate_hz().map_or("no state yet".to_string(), |hz| format!("{hz:.0} Hz"));
+            out.push(format!(
+                "  leader {}: {} {}, rx {} frames, emitting {rate}",
+                names[i],
+                l.bus.name(),
+                l.bus.state().name(),
+                c.rx_frames
+            ));
+        }
+        let t = &link.config;
+        out.push(format!(
+            "  teleop: engage within {} rad, align ≤ {} rad/s, leader stale after {} s, jump > {} rad per frame",
+            t.engage_tol_rad, t.align_speed_rad_s, t.leader_stale_s, t.leader_jump_rad
+        ));
+    }
     for i in 0..2 {
         let io = ctl.arm_io(i);
         let c = io.bus.counters();

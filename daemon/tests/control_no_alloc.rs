@@ -102,3 +102,85 @@ fn thousands_of_ticks_of_the_full_loop_allocate_nothing_of_ours() {
         rig.ctl.state()
     );
 }
+
+#[test]
+fn teleop_ticks_allocate_nothing_of_ours_either() {
+    use hvla_daemon::teleop::TeleopCommand;
+    use hvla_hil_mock::faults::{ArmName, FaultKind, FaultSpec};
+    use hvla_hil_mock::leader::{LeaderConfig, LeaderScript};
+    let config = Config::default_in_process();
+    let pose = [0.0, 0.8, -0.8, 0.0, 0.4, 0.0];
+    let leader = |sign: f64| LeaderConfig {
+        // Away from the follower (align), then swinging, J1 toward the other arm (projected ticks).
+        script: LeaderScript::Sine {
+            center_rad: [0.3 * sign, 0.8, -0.8, 0.0, 0.4, 0.0],
+            amplitude_rad: [0.9 * sign, 0.1, 0.0, 0.2, 0.0, 0.3],
+            period_s: 3.0,
+            stroke_max_m: 0.05,
+        },
+        ..LeaderConfig::default()
+    };
+    let mut world =
+        WorldConfig { left_leader: Some(leader(-1.0)), right_leader: Some(leader(1.0)), ..Default::default() };
+    world.left.initial_q_rad = pose;
+    world.right.initial_q_rad = pose;
+    // A jump on the left leader and a silent right leader on the way (disengage paths).
+    let fault = |t_s: f64, arm, kind, value| FaultSpec {
+        t_s,
+        arm: Some(arm),
+        joint: None,
+        kind,
+        value: Some(value),
+        duration_s: Some(0.5),
+        direction: None,
+        motor_pos_follows: None,
+        camera: None,
+        thread: None,
+    };
+    let faults = FaultSchedule::new(vec![
+        fault(9.0, ArmName::LeftLeader, FaultKind::LeaderJumpRad, 0.3),
+        fault(10.0, ArmName::RightLeader, FaultKind::LeaderEmitHz, 0.0),
+    ])
+    .expect("faults");
+    let mut rig = SimRig::teleop(&config, world, faults).expect("rig");
+    let (mut ours, mut ticks, mut engaged_ticks) = (0usize, 0usize, 0usize);
+    let mut tick = |rig: &mut SimRig, op: Option<OperatorCommand>| {
+        use hvla_daemon::control::pacer::Pacer;
+        let deadline = rig.now_ns() + rig.period_ns();
+        let now = rig.pacer.wait_until(MonoTime::from_nanos(deadline));
+        let (o0, _) = counts();
+        let rec = *rig.ctl.tick(now, op, false);
+        let (o1, _) = counts();
+        ours += o1 - o0;
+        ticks += 1;
+        engaged_ticks += usize::from(rig.ctl.teleop_engaged(0) || rig.ctl.teleop_engaged(1));
+        rec
+    };
+    tick(&mut rig, Some(OperatorCommand::Start));
+    for _ in 0..1500 {
+        if tick(&mut rig, None).state == State::Holding {
+            break;
+        }
+    }
+    tick(&mut rig, Some(OperatorCommand::Start));
+    assert_eq!(rig.ctl.state(), State::Running);
+    // Commands go through the same per-tick path as the operator's (no allocation either).
+    rig.ctl.teleop_command(TeleopCommand::Align, None);
+    for _ in 0..2000 {
+        tick(&mut rig, None);
+    }
+    rig.ctl.request_leader_home();
+    for _ in 0..400 {
+        tick(&mut rig, None);
+    }
+    rig.ctl.teleop_command(TeleopCommand::Engage, None);
+    for _ in 0..400 {
+        tick(&mut rig, None);
+    }
+    let counters = rig.ctl.teleop_counters().expect("teleop");
+    assert!(engaged_ticks > 500, "engaged only {engaged_ticks} ticks");
+    assert!(counters.disengaged_jump >= 1 && counters.disengaged_stale >= 1, "{counters:?}");
+    assert_eq!(counters.home_requests, 1);
+    assert_eq!(ours, 0, "teleop ticks allocated {ours} times over {ticks} ticks");
+    eprintln!("{ticks} teleop ticks ({engaged_ticks} engaged): 0 allocations of ours; {counters:?}");
+}

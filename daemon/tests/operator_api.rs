@@ -18,6 +18,7 @@ use hvla_daemon::operator::{
     OperatorServer, PendingRequest, ProtectiveStopStatus, ServerOptions, StatusSnapshot, socket_path_from,
     take_requests,
 };
+use hvla_daemon::teleop::TeleopCommand;
 use hvla_safety::supervisor::OperatorCommand;
 use serde_json::{Value, json};
 
@@ -68,6 +69,7 @@ fn snapshot() -> StatusSnapshot {
         awaiting_reset_confirmation: false,
         speed_scale: 0.5,
         exit: Some(ExitStatus { code: 0, detail: "exit 0: arms parked and disabled".to_owned() }),
+        teleop: None,
     }
 }
 
@@ -86,6 +88,8 @@ fn scripted(request: &OperatorRequest) -> OperatorReply {
         OperatorRequest::Command(OperatorCommand::Park) => accepted("park: parking, then exit"),
         OperatorRequest::Command(OperatorCommand::Signal) => accepted("signal?"),
         OperatorRequest::Speed(s) => OperatorReply::Accepted { detail: format!("speed scale {s}") },
+        OperatorRequest::Teleop(c, _) => accepted(c.as_str()),
+        OperatorRequest::HomeLeaders => accepted("home_leaders"),
     }
 }
 
@@ -701,6 +705,11 @@ fn requests_round_trip_through_their_lines() {
         OperatorRequest::Command(OperatorCommand::Confirm),
         OperatorRequest::Command(OperatorCommand::Park),
         OperatorRequest::Speed(0.25),
+        OperatorRequest::Teleop(TeleopCommand::Align, None),
+        OperatorRequest::Teleop(TeleopCommand::Align, Some(0)),
+        OperatorRequest::Teleop(TeleopCommand::Engage, Some(1)),
+        OperatorRequest::Teleop(TeleopCommand::Disengage, None),
+        OperatorRequest::HomeLeaders,
     ];
     for request in requests {
         let line = request.to_line();
@@ -708,6 +717,12 @@ fn requests_round_trip_through_their_lines() {
         assert_eq!(OperatorRequest::parse_line(&line), Ok(request), "{line}");
     }
     assert_eq!(OperatorRequest::Speed(0.5).to_line(), r#"{"cmd":"speed","scale":0.5}"#);
+    assert_eq!(OperatorRequest::Teleop(TeleopCommand::Align, Some(1)).to_line(), r#"{"cmd":"align","arm":"right"}"#);
+    // A bad arm or an extra key is named.
+    let e = OperatorRequest::parse_line(r#"{"cmd":"align","arm":"middle"}"#).unwrap_err();
+    assert!(e.contains("\"left\" or \"right\""), "{e}");
+    let e = OperatorRequest::parse_line(r#"{"cmd":"home_leaders","arm":"left"}"#).unwrap_err();
+    assert!(e.contains("unknown key \"arm\""), "{e}");
     // Signal is the daemon's own, not a protocol command.
     let signal = OperatorRequest::Command(OperatorCommand::Signal).to_line();
     assert!(OperatorRequest::parse_line(&signal).is_err());

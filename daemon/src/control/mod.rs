@@ -412,6 +412,13 @@ impl ControlLoop {
         }
     }
 
+    /// Drains the leaders' buses outside a tick (start-up: the pre-flight list reports what they emit).
+    pub fn drain_leaders(&mut self) {
+        if let Some(t) = self.teleop.as_mut() {
+            t.drain();
+        }
+    }
+
     /// Teleop's totals, with leaders attached.
     pub fn teleop_counters(&self) -> Option<TeleopCounters> {
         self.teleop.as_ref().map(|t| t.counters)
