@@ -19,6 +19,7 @@
 //! - [`latency`]: p50/p95 over the last queries, cold start excluded.
 //! - [`runner`]: the policy runner thread (trigger, observe, infer, validate, prepare, hand off).
 //! - [`backends`]: `replay` and `demo` (no model), and `remote` (an openpi websocket policy server).
+//! - [`pnp`]: camera extrinsics from gripper points and their pixels (`hvla calibrate`), one arm or both.
 //! - `hvla` (feature `heads`, on by default): the embedded H-VLA heads in candle (KAM, MPM,
 //!   DDIM with CFG, the adaptive ensemble).
 
@@ -38,6 +39,7 @@ pub mod labels;
 pub mod latency;
 pub mod normalize;
 pub mod observation;
+pub mod pnp;
 pub mod prepare;
 pub mod runner;
 
