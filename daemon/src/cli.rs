@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 use hvla_drivers::protocol::{FirmwareProfile, FirmwareVersion};
 
-use crate::{can_dump, can_tool, check_cmd, ctl_cmd, mock_cmd, run_cmd, scenario_cmd};
+use crate::{calibrate_cmd, can_dump, can_tool, check_cmd, ctl_cmd, mock_cmd, run_cmd, scenario_cmd};
 
 /// hvla: the on-robot runtime for the H-VLA policy on AgileX PiPER arms.
 #[derive(Debug, Parser)]
@@ -54,6 +54,16 @@ pub enum Command {
     /// (exit 1 naming each unmet expectation). `hvla scenario --library DIR [--safety-md SAFETY.md]` runs every
     /// scenario of DIR.
     Scenario(scenario_cmd::ScenarioArgs),
+    /// The third-person camera's extrinsics (and the right base) from gripper points clicked in its images.
+    ///
+    /// `hvla calibrate CONFIG CORRESPONDENCES`: the correspondences file is JSON lines, one per clicked
+    /// marker: {"arm": "left"|"right", "u_px": U, "v_px": V, "q_rad": [6 firmware angles]} (or "point_base_m":
+    /// [x, y, z] in the arm's base frame instead of q_rad). Prints each point's reprojection error and each
+    /// arm's RMS, writes cam_T_world and the right arm's world_T_base into the calibration file CONFIG
+    /// includes (comments and other keys kept; the left base defines the world and is kept), checks that it
+    /// loads, and prints the calibration hash. `hvla calibrate annotate IMAGES_DIR --listen 127.0.0.1:PORT`
+    /// serves the click helper.
+    Calibrate(calibrate_cmd::CalibrateArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -125,5 +135,6 @@ pub fn run(cli: Cli) -> ExitCode {
         Command::Check(args) => check_cmd::run(&args),
         Command::Ctl(args) => ctl_cmd::run(&args),
         Command::Scenario(args) => scenario_cmd::run(&args),
+        Command::Calibrate(args) => calibrate_cmd::run(&args),
     }
 }

@@ -1,5 +1,6 @@
 //! The hvla daemon: the command line, the 200 Hz control loop, chunk execution, the config and the modes.
 
+pub mod calibrate_cmd;
 pub mod can_dump;
 pub mod can_tool;
 pub mod check_cmd;
