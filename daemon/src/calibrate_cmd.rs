@@ -69,7 +69,7 @@ pub enum CalibrateCommand {
 pub struct SolveArgs {
     /// The daemon config (its `include`d calibration.toml is the file written).
     pub config: Option<PathBuf>,
-    /// The correspondences, JSON lines (see `hvla calibrate --help` or the module doc).
+    /// The correspondences file, JSON lines (the format is described above).
     pub correspondences: Option<PathBuf>,
     /// Intrinsics to solve with instead of the config's `cam_high`: a TOML file with fx_px, fy_px, cx_px, cy_px
     /// and optionally a [distortion] table (k1, k2, p1, p2, k3: plumb-bob, for pixels of a distorted image), or

@@ -164,14 +164,96 @@ fn one_pixel_noise_reaches_2_mm_and_0_2_deg_with_800_points_per_arm() {
     assert!((rms - 2f64.sqrt()).abs() < 0.1, "RMS {rms} px");
 }
 
+/// The Cramér–Rao bound of one point configuration: the expected squared errors
+/// `[|δt_cam|², |δθ_cam|², |δt_right|², |δθ_right|²]` of any unbiased estimator under `noise_px` Gaussian
+/// noise per pixel coordinate, from the Fisher information σ⁻²·JᵀJ of the pixels with respect to the 12
+/// pose parameters (rotation `R ← Exp(θ)·R`, translation `t ← t + δt`; Jacobian by central differences).
+fn cramer_rao(t: &Truth, left: &[Correspondence], right: &[Correspondence], noise_px: f64) -> [f64; 4] {
+    let perturbed = |x: &[f64; 12]| {
+        let pose = |p: &Isometry3<f64>, d: &[f64]| {
+            Isometry3::from_parts(
+                Translation3::from(p.translation.vector + Vector3::new(d[3], d[4], d[5])),
+                UnitQuaternion::from_scaled_axis(Vector3::new(d[0], d[1], d[2])) * p.rotation,
+            )
+        };
+        let cam = pose(&t.cam_T_world, &x[0..6]);
+        let lr = pose(&t.left_base_T_right_base, &x[6..12]);
+        let mut px = Vec::new();
+        for c in left {
+            px.extend(INTRINSICS.project(&(cam * c.point_m)).unwrap());
+        }
+        for c in right {
+            px.extend(INTRINSICS.project(&(cam * lr * c.point_m)).unwrap());
+        }
+        px
+    };
+    let rows = 2 * (left.len() + right.len());
+    let mut j = nalgebra::DMatrix::<f64>::zeros(rows, 12);
+    let h = 1e-6;
+    for k in 0..12 {
+        let (mut plus, mut minus) = ([0.0; 12], [0.0; 12]);
+        plus[k] = h;
+        minus[k] = -h;
+        let (a, b) = (perturbed(&plus), perturbed(&minus));
+        for r in 0..rows {
+            j[(r, k)] = (a[r] - b[r]) / (2.0 * h);
+        }
+    }
+    let cov = (j.transpose() * &j).try_inverse().expect("the Fisher information is invertible") * noise_px.powi(2);
+    let block = |i: usize| (i..i + 3).map(|k| cov[(k, k)]).sum::<f64>();
+    [block(3), block(0), block(9), block(6)]
+}
+
+/// Over `trials` seeded trials of 30 points per arm: the mean squared errors `[|δt_cam|², |δθ_cam|², |δt_right|²,
+/// |δθ_right|²]` of the solver, and the mean of each trial's Cramér–Rao bound.
+fn mean_square_errors_and_bound(seed: u64, trials: usize, noise_px: f64) -> ([f64; 4], [f64; 4]) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (mut measured, mut bound) = ([0.0; 4], [0.0; 4]);
+    for _ in 0..trials {
+        let (t, left, right) = both_arms(&mut rng, 30, noise_px);
+        let s = solve_two_arm_pnp(&left, &right, &INTRINSICS).unwrap();
+        let (dt, dr) = pose_error(&s.cam_T_world, &t.cam_T_world);
+        let (rt, rr) = pose_error(&s.left_base_T_right_base, &t.left_base_T_right_base);
+        for (m, e) in measured.iter_mut().zip([dt, dr, rt, rr]) {
+            *m += e * e / trials as f64;
+        }
+        for (b, c) in bound.iter_mut().zip(cramer_rao(&t, &left, &right, noise_px)) {
+            *b += c / trials as f64;
+        }
+    }
+    (measured, bound)
+}
+
 #[test]
-fn thirty_points_with_one_pixel_noise_measure_the_information_limit() {
-    // The brief's case: reported, and held to ~1.3× what it measures (seed 21: see the printed line), so
-    // a solver that stops short of the optimum, or a worse initial guess that lands elsewhere, fails here.
+fn thirty_points_with_one_pixel_noise_reach_the_cramer_rao_bound() {
+    // The brief's case, 30 points per arm with 1 px: the p95 is printed, and the mean squared errors over the
+    // trials are held to the Cramér–Rao bound of each trial's points: the solver's errors are the pixels'
+    // information limit (an estimator that stops short of the optimum, or lands elsewhere, is above it).
     let [ct, cr, rt, rr, rms] = noisy_trials(21, 100, 30, 1.0);
     assert!(ct < 8e-3 && cr < 0.7, "cam_T_world p95 {ct} m, {cr}°");
     assert!(rt < 12e-3 && rr < 1.05, "left_base_T_right_base p95 {rt} m, {rr}°");
     assert!(rms < 1.8, "RMS {rms} px");
+
+    let trials = 400;
+    let (measured, bound) = mean_square_errors_and_bound(22, trials, 1.0);
+    let ratio: Vec<f64> = measured.iter().zip(&bound).map(|(m, b)| m / b).collect();
+    println!(
+        "{trials} trials, 30 points per arm, 1 px: RMS error / Cramér–Rao RMS bound: cam_T_world {:.2} mm / {:.2} mm, \
+         {:.3}° / {:.3}°; right base {:.2} mm / {:.2} mm, {:.3}° / {:.3}° (mean-square ratios {ratio:.2?})",
+        measured[0].sqrt() * 1e3,
+        bound[0].sqrt() * 1e3,
+        measured[1].sqrt().to_degrees(),
+        bound[1].sqrt().to_degrees(),
+        measured[2].sqrt() * 1e3,
+        bound[2].sqrt() * 1e3,
+        measured[3].sqrt().to_degrees(),
+        bound[3].sqrt().to_degrees(),
+    );
+    // A mean of 400 squared errors scatters by about ±7 % (more for the heavy-tailed depth; seeds 22, 23, 26
+    // gave 0.90–1.14): 0.8–1.25 holds an efficient estimator.
+    for (name, r) in ["cam translation", "cam rotation", "right translation", "right rotation"].iter().zip(&ratio) {
+        assert!((0.8..1.25).contains(r), "{name}: mean-square error {r:.2}× the Cramér–Rao bound");
+    }
 }
 
 #[test]
