@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 use hvla_drivers::protocol::{FirmwareProfile, FirmwareVersion};
 
-use crate::{can_dump, can_tool, check_cmd, ctl_cmd, mock_cmd, run_cmd, scenario_cmd};
+use crate::{can_dump, can_tool, check_cmd, ctl_cmd, dataset_cmd, mock_cmd, run_cmd, scenario_cmd};
 
 /// hvla: the on-robot runtime for the H-VLA policy on AgileX PiPER arms.
 #[derive(Debug, Parser)]
@@ -54,6 +54,9 @@ pub enum Command {
     /// (exit 1 naming each unmet expectation). `hvla scenario --library DIR [--safety-md SAFETY.md]` runs every
     /// scenario of DIR.
     Scenario(scenario_cmd::ScenarioArgs),
+    /// Tools for recorded LeRobot v3.0 datasets.
+    #[command(subcommand)]
+    Dataset(dataset_cmd::DatasetCommand),
 }
 
 #[derive(Debug, Subcommand)]
@@ -125,5 +128,6 @@ pub fn run(cli: Cli) -> ExitCode {
         Command::Check(args) => check_cmd::run(&args),
         Command::Ctl(args) => ctl_cmd::run(&args),
         Command::Scenario(args) => scenario_cmd::run(&args),
+        Command::Dataset(command) => dataset_cmd::run(&command),
     }
 }
