@@ -71,7 +71,7 @@ fn state(t_ns: u64, t0_ns: u64) -> StateRecord {
     r.follower_gripper_stroke_m = [if left_open { 0.07 } else { 0.01 }, 0.07];
     r.leader_gripper_stroke_m = r.follower_gripper_stroke_m;
     r.sent_gripper_stroke_m = r.follower_gripper_stroke_m;
-    r.projected = (t_ns / 5_000_000) % 7 == 0;
+    r.projected = (t_ns / 5_000_000).is_multiple_of(7);
     r.tcp_pose_base = [[0.3 + s, 0.0, 0.2, 0.0, 1.5, 3.0], [0.3, -s, 0.2, 0.0, 1.5, -3.0]];
     r.cam_u = [0.1, 0.2, 0.5 + s, 0.0, 0.1, 0.2, f64::from(u8::from(left_open)), -0.1, 0.2, 0.6, 0.0, 0.1, 0.2, 1.0];
     r

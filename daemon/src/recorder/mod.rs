@@ -311,6 +311,7 @@ struct CameraTrack {
     camera: CameraName,
     picker: Option<FramePicker<Box<CameraFrame>>>,
     /// Frames that came before the first state record (the grid's start is not known yet).
+    #[allow(clippy::vec_box)] // the boxes move on into the picker and the encoder without copying a frame
     early: Vec<Box<CameraFrame>>,
     encoder: Option<EncoderJob>,
     partial: PathBuf,

@@ -227,7 +227,7 @@ fn encode(
             failure = Some(format!("ffmpeg stopped taking frames ({e})"));
             continue;
         }
-        if frames % SAMPLE_EVERY_FRAMES == 0 {
+        if frames.is_multiple_of(SAMPLE_EVERY_FRAMES) {
             let px = (frame.width_px as usize * frame.height_px as usize).max(1);
             let step = (px / SAMPLES_PER_FRAME).max(1);
             for p in (0..px).step_by(step) {
