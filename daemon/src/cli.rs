@@ -5,7 +5,9 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 use hvla_drivers::protocol::{FirmwareProfile, FirmwareVersion};
 
-use crate::{calibrate_cmd, can_dump, can_tool, check_cmd, ctl_cmd, mock_cmd, run_cmd, scenario_cmd, teleop_cmd};
+use crate::{
+    calibrate_cmd, can_dump, can_tool, check_cmd, ctl_cmd, dataset_cmd, mock_cmd, run_cmd, scenario_cmd, teleop_cmd,
+};
 
 /// hvla: the on-robot runtime for the H-VLA policy on AgileX PiPER arms.
 #[derive(Debug, Parser)]
@@ -72,6 +74,9 @@ pub enum Command {
     /// loads, and prints the calibration hash. `hvla calibrate annotate IMAGES_DIR --listen 127.0.0.1:PORT`
     /// serves the click helper.
     Calibrate(calibrate_cmd::CalibrateArgs),
+    /// Tools for recorded LeRobot v3.0 datasets.
+    #[command(subcommand)]
+    Dataset(dataset_cmd::DatasetCommand),
 }
 
 #[derive(Debug, Subcommand)]
@@ -145,5 +150,6 @@ pub fn run(cli: Cli) -> ExitCode {
         Command::Ctl(args) => ctl_cmd::run(&args),
         Command::Scenario(args) => scenario_cmd::run(&args),
         Command::Calibrate(args) => calibrate_cmd::run(&args),
+        Command::Dataset(command) => dataset_cmd::run(&command),
     }
 }
