@@ -50,9 +50,9 @@ pub use calibration::{
 };
 pub use checks::{Derived, LatencyBudget};
 pub use sections::{
-    BackendKind, BusesConfig, ControlConfig, DemoScript, EnableSettings, GRIPPER_EFFORT_WIRE_MAX_N_M,
-    GRIPPER_STROKE_MAX_M, GripperConfig, KinematicsSettings, MAX_TICK_HZ, MIN_TICK_HZ, PolicyConfig, TelemetryConfig,
-    TeleopArmMapping, TeleopConfig, TeleopTopology,
+    BackendKind, BusesConfig, CameraBackend, CamerasConfig, ControlConfig, DemoScript, EnableSettings,
+    GRIPPER_EFFORT_WIRE_MAX_N_M, GRIPPER_STROKE_MAX_M, GripperConfig, KinematicsSettings, MAX_TICK_HZ, MIN_TICK_HZ,
+    PolicyConfig, TelemetryConfig, TeleopArmMapping, TeleopConfig, TeleopTopology,
 };
 
 /// The default main config (`assets/config/hvla.toml`), compiled in.
@@ -183,6 +183,8 @@ pub struct Config {
     pub kinematics: KinematicsSettings,
     /// `[teleop]`.
     pub teleop: TeleopConfig,
+    /// `[cameras]`.
+    pub cameras: CamerasConfig,
     /// `[calibration]` (from the included file).
     pub calibration: CalibrationConfig,
 }
@@ -225,6 +227,8 @@ struct MainFile {
     kinematics: KinematicsSettings,
     #[serde(default)]
     teleop: TeleopConfig,
+    #[serde(default)]
+    cameras: CamerasConfig,
     /// Inline instead of included (what `hvla check` prints).
     calibration: Option<CalibrationConfig>,
 }
@@ -451,6 +455,7 @@ impl Config {
             telemetry: file.telemetry,
             kinematics,
             teleop: file.teleop,
+            cameras: file.cameras,
             calibration,
         };
         problems.extend(config.problems());

@@ -28,7 +28,7 @@ pub struct CtlArgs {
 }
 
 /// What to ask the daemon.
-#[derive(Clone, Copy, Debug, PartialEq, Subcommand)]
+#[derive(Clone, Debug, PartialEq, Subcommand)]
 pub enum CtlAction {
     /// Print the daemon's state as JSON: supervisor state, per-arm tracking error, joints and feedback age, loop
     /// timing, chunks, any protective stop, the speed override and the decided exit.
@@ -62,6 +62,13 @@ pub enum CtlAction {
     Disengage { arm: Option<CtlArm> },
     /// Teleop: send the leaders home (0x191); they return to drag once there.
     HomeLeaders,
+    /// Recording (`--record DIR`): start [TASK], save, discard, rerecord, next TASK.
+    Record {
+        /// start, save, discard, rerecord or next.
+        action: String,
+        /// The task text (start: optional, next: required).
+        task: Vec<String>,
+    },
 }
 
 /// An arm named on the command line.
@@ -91,6 +98,13 @@ impl CtlAction {
             CtlAction::Engage { arm } => OperatorRequest::Teleop(TeleopCommand::Engage, arm_index(arm)),
             CtlAction::Disengage { arm } => OperatorRequest::Teleop(TeleopCommand::Disengage, arm_index(arm)),
             CtlAction::HomeLeaders => OperatorRequest::HomeLeaders,
+            CtlAction::Record { action, task } => {
+                let line = if task.is_empty() { action } else { format!("{action} {}", task.join(" ")) };
+                // `run` refuses a line that does not parse before anything is sent.
+                OperatorRequest::Record(
+                    crate::recording::EpisodeCommand::parse(&line).unwrap_or(crate::recording::EpisodeCommand::Save),
+                )
+            }
         }
     }
 }
@@ -199,11 +213,18 @@ pub fn send_request(path: &Path, request: &OperatorRequest, timeout: Duration) -
 
 /// Runs `hvla ctl`.
 pub fn run(args: &CtlArgs) -> ExitCode {
+    if let CtlAction::Record { action, task } = &args.action {
+        let line = if task.is_empty() { action.clone() } else { format!("{action} {}", task.join(" ")) };
+        if let Err(e) = crate::recording::EpisodeCommand::parse(&line) {
+            eprintln!("hvla ctl: record {e}");
+            return ExitCode::from(1);
+        }
+    }
     let path = match &args.socket {
         Some(path) => Ok(path.clone()),
         None => operator::default_socket_path().map_err(CtlError::NoPath),
     };
-    let result = path.and_then(|path| send_request(&path, &args.action.request(), reply_timeout()));
+    let result = path.and_then(|path| send_request(&path, &args.action.clone().request(), reply_timeout()));
     match result {
         Ok(WireReply::Status(status)) => {
             let text = serde_json::to_string_pretty(&status).unwrap_or_else(|_| status.to_string());

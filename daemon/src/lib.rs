@@ -1,6 +1,7 @@
 //! The hvla daemon: the command line, the 200 Hz control loop, chunk execution, the config and the modes.
 
 pub mod calibrate_cmd;
+pub mod cameras;
 pub mod can_dump;
 pub mod can_tool;
 pub mod check_cmd;
@@ -17,6 +18,7 @@ pub mod operator;
 pub mod panic_guard;
 pub mod preparer;
 pub mod recorder;
+pub mod recording;
 pub mod run_cmd;
 pub mod scenario;
 pub mod scenario_cmd;

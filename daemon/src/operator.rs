@@ -21,6 +21,9 @@
 //! | `{"cmd":"disengage"}`                 | teleop: let go of the follower(s): they stop and hold               |
 //! | `{"cmd":"home_leaders"}`              | teleop: 0x191, the leaders drive themselves home, then back to drag |
 //!
+//! `{"cmd":"record","action":"start","task":"pick the cup"}` controls recording (`--record DIR`): actions `start`
+//! (task optional: the current one), `save`, `discard`, `rerecord`, `next` (task required).
+//!
 //! The teleop commands take an optional `"arm"` (`"left"` or `"right"`; both when absent) and are refused by
 //! `hvla run` (no leaders).
 //!
@@ -114,14 +117,14 @@ const COMMANDS: [(&str, OperatorCommand); 6] = [
 
 /// Every `cmd` the protocol knows, for error messages.
 const COMMAND_LIST: &str =
-    "status, start, stop, estop, reset, confirm, park, speed, align, engage, disengage, home_leaders";
+    "status, start, stop, estop, reset, confirm, park, speed, align, engage, disengage, home_leaders, record";
 
 /// The teleop commands by their protocol name.
 const TELEOP_COMMANDS: [(&str, TeleopCommand); 3] =
     [("align", TeleopCommand::Align), ("engage", TeleopCommand::Engage), ("disengage", TeleopCommand::Disengage)];
 
 /// What a client asked for.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub enum OperatorRequest {
     /// `{"cmd":"status"}`.
     Status,
@@ -133,6 +136,8 @@ pub enum OperatorRequest {
     Teleop(TeleopCommand, Option<usize>),
     /// `{"cmd":"home_leaders"}`.
     HomeLeaders,
+    /// `{"cmd":"record","action":"start"|"save"|"discard"|"rerecord"|"next","task":"…"}`: episode control.
+    Record(crate::recording::EpisodeCommand),
 }
 
 impl OperatorRequest {
@@ -161,6 +166,7 @@ impl OperatorRequest {
             "status" => OperatorRequest::Status,
             "speed" => OperatorRequest::Speed(parse_scale(&object)?),
             "home_leaders" => OperatorRequest::HomeLeaders,
+            "record" => OperatorRequest::Record(parse_record(&object)?),
             _ if let Some(t) = teleop => OperatorRequest::Teleop(t, parse_arm(&object)?),
             _ => match COMMANDS.iter().find(|(name, _)| *name == cmd) {
                 Some((_, command)) => OperatorRequest::Command(*command),
@@ -169,6 +175,7 @@ impl OperatorRequest {
         };
         let allowed: &[&str] = match cmd {
             "speed" => &["cmd", "scale"],
+            "record" => &["cmd", "action", "task"],
             _ if teleop.is_some() => &["cmd", "arm"],
             _ => &["cmd"],
         };
@@ -187,12 +194,39 @@ impl OperatorRequest {
             OperatorRequest::Speed(scale) => json!({"cmd": "speed", "scale": scale}).to_string(),
             OperatorRequest::Command(command) => json!({"cmd": command_name(command)}).to_string(),
             OperatorRequest::HomeLeaders => json!({"cmd": "home_leaders"}).to_string(),
+            OperatorRequest::Record(ref c) => {
+                use crate::recording::EpisodeCommand as E;
+                match c {
+                    E::Start(Some(task)) | E::Next(task) => {
+                        json!({"cmd": "record", "action": c.name(), "task": task}).to_string()
+                    }
+                    _ => json!({"cmd": "record", "action": c.name()}).to_string(),
+                }
+            }
             OperatorRequest::Teleop(command, arm) => match arm {
                 Some(i) => json!({"cmd": command.as_str(), "arm": (if i == 0 { "left" } else { "right" })}).to_string(),
                 None => json!({"cmd": command.as_str()}).to_string(),
             },
         }
     }
+}
+
+fn parse_record(object: &Map<String, Value>) -> Result<crate::recording::EpisodeCommand, String> {
+    let hint = "e.g. {\"cmd\":\"record\",\"action\":\"start\",\"task\":\"pick up the cup\"}";
+    let action = match object.get("action") {
+        Some(Value::String(a)) => a.as_str(),
+        _ => return Err(format!("record needs \"action\": start, save, discard, rerecord or next; {hint}")),
+    };
+    let task = match object.get("task") {
+        None => None,
+        Some(Value::String(t)) if !t.trim().is_empty() => Some(t.trim()),
+        Some(other) => return Err(format!("\"task\" must be a non-empty string, not {other}; {hint}")),
+    };
+    let line = match task {
+        Some(t) => format!("{action} {t}"),
+        None => action.to_string(),
+    };
+    crate::recording::EpisodeCommand::parse(&line)
 }
 
 fn parse_arm(object: &Map<String, Value>) -> Result<Option<usize>, String> {

@@ -19,10 +19,9 @@ use std::time::{Duration, Instant};
 use clap::Args;
 use hdrhistogram::Histogram;
 use hvla_drivers::bus::{self, Bus, MemNetwork};
-use hvla_drivers::camera::{Camera, CameraFrame as DriverFrame, CameraName};
+use hvla_drivers::camera::CameraName;
 use hvla_drivers::protocol::FirmwareProfile;
 use hvla_drivers::time::{Clock, MonotonicClock};
-use hvla_hil_mock::camera::{SyntheticCamera, SyntheticSceneConfig};
 use hvla_hil_mock::faults::FaultSchedule;
 use hvla_hil_mock::world::World;
 use hvla_policy::backends::demo::{BusKind, DemoBackend, DemoPhase};
@@ -30,7 +29,7 @@ use hvla_policy::backends::remote::RemoteBackend;
 use hvla_policy::backends::replay::ReplayBackend;
 use hvla_policy::chunk::{BackendError, PolicyBackend, RawChunk};
 use hvla_policy::frames::{FrameStore, ObservationBuilder, ObservationConfig, state_sample_channel};
-use hvla_policy::observation::{CameraFrame, CameraId, Observation};
+use hvla_policy::observation::{CameraId, Observation};
 use hvla_policy::runner::{MonoClock, RunnerConfig, spawn_runner};
 use hvla_safety::kinematics::JointLimits;
 use hvla_safety::supervisor::{OperatorCommand, State, Transition};
@@ -72,6 +71,20 @@ pub struct RunArgs {
     /// installation, and for measuring the loop's jitter.
     #[arg(long)]
     pub hold_only: bool,
+    /// Record LeRobot v3.0 episodes into DIR (three cameras at 30 fps, the loop's state at 200 Hz); episodes are
+    /// started and saved with `hvla ctl record start|save|discard|rerecord|next`, or typed on the terminal.
+    #[arg(long, value_name = "DIR")]
+    pub record: Option<PathBuf>,
+    /// The task text of the recorded episodes.
+    #[arg(long, value_name = "TEXT", default_value = "teleoperated demonstration")]
+    pub task: String,
+    /// With --record: the run's own script records N episodes of --episode-s each (from the first tick the arms
+    /// follow), then parks.
+    #[arg(long, value_name = "N")]
+    pub episodes: Option<u32>,
+    /// Length of each scripted episode (--episodes), s.
+    #[arg(long, value_name = "SECONDS", default_value_t = 5.0)]
+    pub episode_s: f64,
 }
 
 /// The daemon's clock for the policy runner (the same CLOCK_MONOTONIC as `MonoTime`).
@@ -213,58 +226,11 @@ impl Drop for WorldThread {
     }
 }
 
-/// The third-person camera's capture thread: frames into the frame store; a dead camera raises `camera_lost`.
-fn start_camera(
-    mut camera: Box<dyn Camera>,
-    store: Arc<FrameStore>,
-    flags: Arc<SharedFlags>,
-    stop: Arc<AtomicBool>,
-) -> Result<thread::JoinHandle<()>, String> {
-    thread::Builder::new()
-        .name(format!("camera-{}", camera.name().as_str()))
-        .spawn(move || {
-            let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                let mut frame = DriverFrame::new(camera.name());
-                let mut failures = 0u32;
-                while !stop.load(Ordering::Acquire) {
-                    match camera.next_frame(&mut frame, Duration::from_millis(500)) {
-                        Ok(()) => {
-                            failures = 0;
-                            let pixels: Arc<[u8]> = Arc::from(frame.rgb.as_slice());
-                            if let Ok(f) = CameraFrame::new(
-                                CameraId::High,
-                                frame.stamp.as_nanos(),
-                                frame.width_px,
-                                frame.height_px,
-                                pixels,
-                            ) {
-                                store.publish(f);
-                            }
-                        }
-                        Err(e) => {
-                            failures += 1;
-                            if failures == 1 {
-                                tracing::warn!(camera = "cam_high", "{e}");
-                            }
-                            flags.camera_lost.store(true, Ordering::Release);
-                        }
-                    }
-                }
-            }));
-            if result.is_err() {
-                flags.thread_panicked.store(true, Ordering::Release);
-            }
-        })
-        .map_err(|e| format!("cannot start the camera thread: {e}"))
-}
-
 /// The policy side of `hvla run`: the observation builder, the IK preparer, the backend and its runner, the camera.
 struct PolicySide {
     handle: hvla_policy::runner::RunnerHandle,
     preparer_handle: crate::preparer::PreparerHandle,
     demo_done: Arc<AtomicBool>,
-    camera_thread: Option<thread::JoinHandle<()>>,
-    camera_stop: Arc<AtomicBool>,
 }
 
 type PolicyLinks = (
@@ -279,9 +245,7 @@ fn start_policy(
     facts: &[startup::ArmFacts; 2],
     model: &hvla_safety::kinematics::ArmModel,
     world: Option<&WorldThread>,
-    clock: Arc<dyn Clock>,
     store: &Arc<FrameStore>,
-    flags: &Arc<SharedFlags>,
 ) -> Result<PolicyLinks, String> {
     let in_process = world.is_some();
     // The policy: observation builder, preparer, backend, runner.
@@ -328,31 +292,7 @@ fn start_policy(
     let parts = spawn_runner(runner_config, backend, Box::new(preparer), Box::new(observations), Arc::new(DaemonClock))
         .map_err(|e| format!("cannot start the policy runner: {e}"))?;
 
-    // The camera.
-    let camera_stop = Arc::new(AtomicBool::new(false));
-    let camera_thread = match &world {
-        Some(w) => {
-            // 10 fps is enough for t_obs (the demo reads state, not pixels) and keeps the renderer's share of a small
-            // machine low.
-            let mut scene = SyntheticSceneConfig { fps: 10.0, ..SyntheticSceneConfig::default() };
-            scene.world_T_base = config.workcell().world_T_base;
-            let camera = SyntheticCamera::new(CameraName::High, scene, w.world.clone(), clock.clone())
-                .map_err(|e| e.to_string())?;
-            Some(start_camera(Box::new(camera), store.clone(), flags.clone(), camera_stop.clone())?)
-        }
-        None => {
-            return Err("hvla run on real buses needs a camera backend (V4L2 arrives with the camera issue); use \
-                        `hvla run` with the default in-process config for now"
-                .into());
-        }
-    };
-
-    Ok((
-        PolicySide { handle: parts.handle, preparer_handle, demo_done, camera_thread, camera_stop },
-        parts.consumer,
-        parts.trigger,
-        state_tx,
-    ))
+    Ok((PolicySide { handle: parts.handle, preparer_handle, demo_done }, parts.consumer, parts.trigger, state_tx))
 }
 
 /// Everything the status line and the summary need from the control thread's records.
@@ -404,13 +344,80 @@ fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, Str
     let flags = Arc::new(SharedFlags::default());
     let store = Arc::new(FrameStore::new());
     let teleop = matches!(mode, Mode::Teleop { .. });
+
+    // Recording (`--record DIR`): the recorder thread first (it recovers what a crash left in DIR), then the
+    // camera threads feed it and, for the policy, the frame store.
+    let (mut recording, mut recorder_cameras) = match &args.record {
+        Some(dir) => {
+            let plan = crate::recording::RecordingPlan {
+                dir: dir.clone(),
+                task: args.task.clone(),
+                auto_episodes: args.episodes,
+                auto_episode_s: args.episode_s,
+            };
+            let metadata = crate::recorder::EpisodeMetadata {
+                calibration_hash: Some(crate::calibrate_cmd::calibration_hash(config)),
+                calibration_text: toml::to_string(&config.calibration).ok(),
+                firmware_versions: [
+                    Some(facts[0].results.firmware.to_string()),
+                    Some(facts[1].results.firmware.to_string()),
+                ],
+                arm_serials: [None, None],
+                model_contract_json: config
+                    .policy
+                    .model_contract
+                    .as_ref()
+                    .and_then(|p| std::fs::read_to_string(p).ok()),
+                source: Some(if teleop { "teleop" } else { "policy_rollout" }.to_string()),
+            };
+            let open_m = [facts[0].results.gripper_max_stroke_m, facts[1].results.gripper_max_stroke_m];
+            let (r, cams) = crate::recording::Recording::start(
+                &plan,
+                metadata,
+                [model.clone(), model.clone()],
+                config.cam_T_bases(),
+                open_m,
+            )?;
+            let recovery = r.handle().recovery();
+            tracing::info!("recording into {}: {recovery:?}", dir.display());
+            (Some((r, plan)), cams)
+        }
+        None => (None, Vec::new()),
+    };
+    let camera_stop = Arc::new(AtomicBool::new(false));
+    let mut camera_threads = Vec::new();
+    {
+        // The policy needs the third-person camera; a recording needs all three. 10 fps is enough for t_obs when
+        // nothing records (the demo reads state, not pixels) and keeps the renderer's share of a small machine low.
+        let wanted: Vec<CameraName> = if recording.is_some() {
+            CameraName::ALL.to_vec()
+        } else if teleop {
+            Vec::new()
+        } else {
+            vec![CameraName::High]
+        };
+        let fps = if recording.is_some() { f64::from(config.cameras.fps) } else { 10.0 };
+        for name in wanted {
+            let camera =
+                crate::cameras::open_camera(config, name, world.as_ref().map(|w| &w.world), clock.clone(), fps)?;
+            let recorder =
+                recorder_cameras.iter().position(|p| p.camera() == name).map(|i| recorder_cameras.swap_remove(i));
+            let store_sink = (!teleop && name == CameraName::High).then(|| (store.clone(), CameraId::High));
+            let sinks = crate::recording::FrameSinks { store: store_sink, recorder };
+            camera_threads.push(crate::recording::start_camera_thread(
+                camera,
+                sinks,
+                flags.clone(),
+                camera_stop.clone(),
+            )?);
+        }
+    }
     let (policy, links) = if teleop {
         // No runner: the leaders replace the executor; the hand-off and the trigger are inert.
         let (_publisher, consumer) = hvla_policy::handoff::chunk_handoff();
         (None, (consumer, Box::new(NoInference) as Box<dyn crate::control::InferenceRequests>, None))
     } else {
-        let (side, consumer, trigger, state_tx) =
-            start_policy(config, &facts, &model, world.as_ref(), clock.clone(), &store, &flags)?;
+        let (side, consumer, trigger, state_tx) = start_policy(config, &facts, &model, world.as_ref(), &store)?;
         (Some(side), (consumer, Box::new(trigger) as Box<dyn crate::control::InferenceRequests>, Some(state_tx)))
     };
 
@@ -522,6 +529,19 @@ fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, Str
     let mut running_since: Option<Instant> = None;
     let mut teleop_in_flight: VecDeque<PendingRequest> = VecDeque::new();
     let mut teleop_states: Option<[crate::teleop::TeleopArmState; 2]> = None;
+    // Episode control: the terminal (when stdin is one), the operator API, and the script's own episodes.
+    let terminal = if recording.is_some() { crate::recording::terminal_commands() } else { None };
+    if terminal.is_some() {
+        tracing::info!("recording: type `start [TASK]`, `save`, `discard`, `rerecord` or `next TASK` and Enter");
+    }
+    let mut auto_saved = 0u32;
+    let mut auto_started: Option<Instant> = None;
+    let mut both_engaged = false;
+    // Simulated runs with a script (the demo, or scripted episodes) align a waiting follower by themselves: after a
+    // transient stop the leaders have moved on, and nobody is there to type `hvla ctl align`.
+    let scripted_align = in_process && (matches!(mode, Mode::Teleop { demo_s: Some(_) }) || args.episodes.is_some());
+    let mut any_waiting = false;
+    let mut last_align: Option<Instant> = None;
     let mut signals_seen = 0u32;
     let mut last: Option<TickRecord> = None;
     let mut reported = std::collections::BTreeSet::new();
@@ -561,7 +581,12 @@ fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, Str
                     // A transient stop lets go of the followers: the demo aligns them again once Running.
                     sent_align = false;
                 }
+                if let Some((r, _)) = recording.as_mut() {
+                    r.on_tick(&rec);
+                }
                 if let Some(t) = &rec.teleop {
+                    both_engaged = t.arms.iter().all(|a| *a == crate::teleop::TeleopArmState::Engaged);
+                    any_waiting = t.arms.contains(&crate::teleop::TeleopArmState::Waiting);
                     log_teleop(t, &mut teleop_states, started);
                     if let Some((cmd, arm)) = t.command
                         && let Some(pending) = teleop_in_flight.pop_front()
@@ -607,7 +632,7 @@ fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, Str
             // carried them says whether the supervisor took them.
             if let Some((_, requests)) = &operator {
                 for pending in take_requests(requests) {
-                    match pending.request {
+                    match pending.request.clone() {
                         OperatorRequest::Status => {
                             let snapshot = status_snapshot(last.as_ref(), &watch, started, speed_scale);
                             pending.answer(OperatorReply::Status(snapshot));
@@ -618,6 +643,23 @@ fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, Str
                                 pending.answer(OperatorReply::Accepted { detail: format!("speed scale {s}") });
                             }
                             Err(_) => pending.answer(OperatorReply::Refused { reason: INBOX_FULL.into() }),
+                        },
+                        OperatorRequest::Record(cmd) => match recording.as_mut() {
+                            Some((r, _)) => {
+                                operator_active = true;
+                                r.command(
+                                    cmd,
+                                    Some(Box::new(move |outcome: Result<String, String>| {
+                                        pending.answer(match outcome {
+                                            Ok(detail) => OperatorReply::Accepted { detail },
+                                            Err(reason) => OperatorReply::Refused { reason },
+                                        })
+                                    })),
+                                );
+                            }
+                            None => pending.answer(OperatorReply::Refused {
+                                reason: "not recording: start the daemon with --record DIR".into(),
+                            }),
                         },
                         OperatorRequest::Teleop(..) | OperatorRequest::HomeLeaders if !teleop => {
                             pending.answer(OperatorReply::Refused {
@@ -656,7 +698,70 @@ fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, Str
                 push(&mut inbox_tx, &mut in_flight, OperatorCommand::Signal);
                 sent_park = true;
             }
+            if let Some((r, plan)) = recording.as_mut() {
+                if let Some(rx) = &terminal {
+                    while let Ok(line) = rx.try_recv() {
+                        match line {
+                            Ok(cmd) => r.command(cmd, None),
+                            Err(e) => tracing::warn!("recording: {e}"),
+                        }
+                    }
+                }
+                for (cmd, outcome) in r.finished() {
+                    match outcome {
+                        Ok(detail) => tracing::info!(target: "hvla::recording", command = cmd.name(), "recording: {detail}"),
+                        Err(e) => tracing::warn!(target: "hvla::recording", command = cmd.name(), "recording: {} refused: {e}", cmd.name()),
+                    }
+                    if plan.auto_episodes.is_some() && cmd == crate::recording::EpisodeCommand::Save {
+                        auto_saved += 1;
+                    }
+                }
+                // The script's own episodes: each starts once the arms follow (Running; in teleop both engaged).
+                if let Some(n) = plan.auto_episodes
+                    && !operator_active
+                    && !sent_park
+                    && !r.busy()
+                {
+                    let follows = watch.state == Some(State::Running) && (!teleop || both_engaged);
+                    match auto_started {
+                        None if auto_saved < n && follows => {
+                            r.command(crate::recording::EpisodeCommand::Start(None), None);
+                            auto_started = Some(Instant::now());
+                        }
+                        Some(t0) if t0.elapsed().as_secs_f64() >= plan.auto_episode_s => {
+                            r.command(crate::recording::EpisodeCommand::Save, None);
+                            auto_started = None;
+                        }
+                        _ => {}
+                    }
+                }
+            }
+            if teleop
+                && scripted_align
+                && any_waiting
+                && !sent_park
+                && watch.state == Some(State::Running)
+                && last_align.is_none_or(|t| t.elapsed() >= Duration::from_millis(500))
+                && inbox_tx.push(LoopCommand::Teleop(crate::teleop::TeleopCommand::Align, None)).is_ok()
+            {
+                tracing::info!("script: aligning the waiting followers to their leaders");
+                last_align = Some(Instant::now());
+            }
+            // With scripted episodes the run parks once they are saved, not before.
+            let episodes_pending = recording
+                .as_ref()
+                .and_then(|(r, p)| p.auto_episodes.map(|n| auto_saved < n || r.busy()))
+                .unwrap_or(false);
+            let episodes_done = recording
+                .as_ref()
+                .and_then(|(r, p)| p.auto_episodes.map(|n| auto_saved >= n && !r.busy()))
+                .unwrap_or(false);
             match watch.state {
+                _ if episodes_done && !sent_park && !operator_active => {
+                    tracing::info!("the scripted episodes are recorded; parking");
+                    push(&mut inbox_tx, &mut in_flight, OperatorCommand::Park);
+                    sent_park = true;
+                }
                 // Once an operator has sent a command, the run script stands down: the operator drives.
                 _ if operator_active => {}
                 Some(State::Disabled) if !sent_enable && !sent_park => {
@@ -682,7 +787,11 @@ fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, Str
                     push(&mut inbox_tx, &mut in_flight, OperatorCommand::Signal);
                     sent_park = true;
                 }
-                Some(State::Running) if !sent_park && policy.as_ref().is_some_and(|p| p.demo_done.load(Ordering::Acquire)) => {
+                Some(State::Running)
+                    if !sent_park
+                        && !episodes_pending
+                        && policy.as_ref().is_some_and(|p| p.demo_done.load(Ordering::Acquire)) =>
+                {
                     tracing::info!("the demo script is done; parking");
                     push(&mut inbox_tx, &mut in_flight, OperatorCommand::Park);
                     sent_park = true;
@@ -695,6 +804,7 @@ fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, Str
                 }
                 Some(State::Running)
                     if !sent_park
+                        && !episodes_pending
                         && matches!(mode, Mode::Teleop { demo_s: Some(d) } if running_since.is_some_and(|t| t.elapsed().as_secs_f64() >= d)) =>
                 {
                     tracing::info!("the teleop demo is done; parking");
@@ -761,6 +871,10 @@ fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, Str
                         rec.sigma,
                         stop,
                     );
+                    if let Some((r, _)) = &recording {
+                        let line = r.progress_line();
+                        tracing::info!(target: "hvla::status", recording = %line, "{t_s:8.3} s  {line}");
+                    }
                     if let Some(t) = &rec.teleop {
                         let arm = |i: usize| {
                             let age = t.leader_age_ns[i].map_or("-".to_string(), |ns| format!("{:.0} ms", ns as f64 * 1e-6));
@@ -816,15 +930,16 @@ fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, Str
         Vec::new()
     };
     drop(metrics);
+    camera_stop.store(true, Ordering::Release);
+    for t in camera_threads {
+        let _ = t.join();
+    }
+    let recorded = recording.take().map(|(r, _)| {
+        let dropped = r.dropped_records;
+        (r.finish(), dropped)
+    });
     let (runner_stats, preparer_handle) = match policy {
-        Some(p) => {
-            p.camera_stop.store(true, Ordering::Release);
-            let stats = p.handle.shutdown();
-            if let Some(t) = p.camera_thread {
-                let _ = t.join();
-            }
-            (Some(stats), Some(p.preparer_handle))
-        }
+        Some(p) => (Some(p.handle.shutdown()), Some(p.preparer_handle)),
         None => (None, None),
     };
     drop(world);
@@ -891,6 +1006,12 @@ fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, Str
             prep.ik.chunks,
             prep.ik.prepared,
             prep.near_singular_chunks()
+        ));
+    }
+    if let Some((progress, dropped)) = &recorded {
+        crate::logging::report(&format!(
+            "  recording: {} episodes saved in the dataset; state records dropped (recorder ring full) {dropped}",
+            progress.saved_episodes
         ));
     }
     for path in &flight_files {

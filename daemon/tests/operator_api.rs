@@ -18,6 +18,7 @@ use hvla_daemon::operator::{
     OperatorServer, PendingRequest, ProtectiveStopStatus, ServerOptions, StatusSnapshot, socket_path_from,
     take_requests,
 };
+use hvla_daemon::recording::EpisodeCommand;
 use hvla_daemon::teleop::TeleopCommand;
 use hvla_safety::supervisor::OperatorCommand;
 use serde_json::{Value, json};
@@ -76,7 +77,7 @@ fn snapshot() -> StatusSnapshot {
 /// The script: what the fake main thread answers to each request.
 fn scripted(request: &OperatorRequest) -> OperatorReply {
     let accepted = |detail: &str| OperatorReply::Accepted { detail: detail.to_owned() };
-    match *request {
+    match request {
         OperatorRequest::Status => OperatorReply::Status(snapshot()),
         OperatorRequest::Command(OperatorCommand::Start) => accepted("start: running the policy"),
         OperatorRequest::Command(OperatorCommand::Stop) => OperatorReply::Refused {
@@ -90,6 +91,7 @@ fn scripted(request: &OperatorRequest) -> OperatorReply {
         OperatorRequest::Speed(s) => OperatorReply::Accepted { detail: format!("speed scale {s}") },
         OperatorRequest::Teleop(c, _) => accepted(c.as_str()),
         OperatorRequest::HomeLeaders => accepted("home_leaders"),
+        OperatorRequest::Record(c) => accepted(c.name()),
     }
 }
 
@@ -159,7 +161,7 @@ fn spawn_main(
             if !pending.claim() {
                 continue;
             }
-            seen.lock().expect("seen").push(pending.request);
+            seen.lock().expect("seen").push(pending.request.clone());
             let reply = scripted(&pending.request);
             pending.answer(reply);
         }
@@ -710,6 +712,12 @@ fn requests_round_trip_through_their_lines() {
         OperatorRequest::Teleop(TeleopCommand::Engage, Some(1)),
         OperatorRequest::Teleop(TeleopCommand::Disengage, None),
         OperatorRequest::HomeLeaders,
+        OperatorRequest::Record(EpisodeCommand::Start(None)),
+        OperatorRequest::Record(EpisodeCommand::Start(Some("pick up the cup".into()))),
+        OperatorRequest::Record(EpisodeCommand::Save),
+        OperatorRequest::Record(EpisodeCommand::Discard),
+        OperatorRequest::Record(EpisodeCommand::Rerecord),
+        OperatorRequest::Record(EpisodeCommand::Next("stack the blocks".into())),
     ];
     for request in requests {
         let line = request.to_line();

@@ -65,6 +65,7 @@ pub(crate) fn problems(config: &Config) -> Vec<ConfigKeyError> {
     config.telemetry.validate(&mut p);
     config.kinematics.validate(&mut p);
     config.teleop.validate(&mut p);
+    config.cameras.validate(&mut p);
     if config.teleop.limit_margin_rad < config.projection.joint_margin_rad {
         p.push(ConfigKeyError::new(
             "teleop.limit_margin_rad",

@@ -59,6 +59,7 @@ struct ResolvedFile<'a> {
     telemetry: &'a TelemetryConfig,
     kinematics: &'a KinematicsSettings,
     teleop: &'a crate::config::TeleopConfig,
+    cameras: &'a crate::config::CamerasConfig,
     calibration: &'a CalibrationConfig,
 }
 
@@ -130,6 +131,7 @@ pub(crate) fn resolved_toml(config: &Config, origin: &str) -> Result<String, Str
         telemetry: &config.telemetry,
         kinematics: &config.kinematics,
         teleop: &config.teleop,
+        cameras: &config.cameras,
         calibration: &config.calibration,
     };
     let body = toml::to_string(&file).map_err(|e| format!("cannot write the config as TOML: {e}"))?;

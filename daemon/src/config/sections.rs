@@ -973,3 +973,86 @@ impl TeleopConfig {
         if i == 0 { self.left } else { self.right }
     }
 }
+
+// [cameras]
+
+/// Where the camera frames come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CameraBackend {
+    /// hil_mock's renderer of the simulated workcell (in-process buses only).
+    #[default]
+    Synthetic,
+    /// UVC cameras through V4L2 (a build with `--features camera-v4l`).
+    V4l2,
+}
+
+/// `[cameras]`: the three cameras (SPEC §1: 640×480 at 30 fps). Device selectors as `drivers::camera::select`
+/// takes them: `serial:SERIAL`, `port:PCI-PATH`, or a `/dev/v4l/...` path.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CamerasConfig {
+    pub backend: CameraBackend,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cam_high: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cam_left_wrist: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cam_right_wrist: Option<String>,
+    pub width_px: u32,
+    pub height_px: u32,
+    pub fps: u32,
+    /// Exposure and white balance are locked after this many frames of auto (0: never locked).
+    pub lock_after_frames: u32,
+}
+
+impl Default for CamerasConfig {
+    fn default() -> Self {
+        CamerasConfig {
+            backend: CameraBackend::Synthetic,
+            cam_high: None,
+            cam_left_wrist: None,
+            cam_right_wrist: None,
+            width_px: 640,
+            height_px: 480,
+            fps: 30,
+            lock_after_frames: 30,
+        }
+    }
+}
+
+impl CamerasConfig {
+    /// The device selector configured for `camera`.
+    pub fn device(&self, camera: hvla_drivers::camera::CameraName) -> Option<&str> {
+        use hvla_drivers::camera::CameraName;
+        match camera {
+            CameraName::High => self.cam_high.as_deref(),
+            CameraName::LeftWrist => self.cam_left_wrist.as_deref(),
+            CameraName::RightWrist => self.cam_right_wrist.as_deref(),
+        }
+    }
+
+    pub(crate) fn validate(&self, problems: &mut Problems) {
+        if self.width_px == 0 || self.height_px == 0 || self.width_px > 4096 || self.height_px > 4096 {
+            problems.push(ConfigKeyError::new(
+                "cameras.width_px",
+                format!("{}×{}", self.width_px, self.height_px),
+                "1 to 4096 pixels each way (SPEC: 640×480)",
+            ));
+        }
+        if !(1..=120).contains(&self.fps) {
+            problems.push(ConfigKeyError::new("cameras.fps", self.fps, "1 to 120 (SPEC: 30)"));
+        }
+        for (key, device) in [
+            ("cameras.cam_high", &self.cam_high),
+            ("cameras.cam_left_wrist", &self.cam_left_wrist),
+            ("cameras.cam_right_wrist", &self.cam_right_wrist),
+        ] {
+            if let Some(d) = device
+                && let Err(e) = hvla_drivers::camera::select::DeviceSelector::parse(d)
+            {
+                problems.push(ConfigKeyError::new(key, format!("\"{d}\""), e));
+            }
+        }
+    }
+}

@@ -188,6 +188,20 @@ pub struct TickRecord {
     pub qp_ns: Option<u64>,
     /// Teleop's view of this tick (`hvla teleop` only).
     pub teleop: Option<TeleopTick>,
+    /// Measured joint velocities (0x251–0x256), rad/s, and gripper strokes (0x2A8), m: the recorder's state.
+    pub qd_meas_rad_s: [f64; JOINTS],
+    pub gripper_stroke_meas_m: [f64; 2],
+    /// The chunk the executor accepted this tick (a rollout's record).
+    pub accepted_chunk: Option<AcceptedChunk>,
+}
+
+/// A chunk the executor took, as a rollout recording keeps it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AcceptedChunk {
+    pub seq: u64,
+    pub obs_id: u64,
+    /// The key-action the chunk was conditioned on (camera frame, both arms), if the policy gave one.
+    pub key_action: Option<hvla_policy::DualVector>,
 }
 
 impl TickRecord {
@@ -233,6 +247,9 @@ impl TickRecord {
         ruckig_ns: 0,
         qp_ns: None,
         teleop: None,
+        qd_meas_rad_s: [0.0; JOINTS],
+        gripper_stroke_meas_m: [0.0; 2],
+        accepted_chunk: None,
     };
 }
 
@@ -468,11 +485,16 @@ impl ControlLoop {
 
         // 4. The executor (keeps its clock every tick; follows only in Track).
         let mut rejection = None;
+        let mut accepted_chunk = None;
         if let Some(chunk) = self.consumer.poll() {
             if out.state == State::Running {
                 self.counters.chunks_received += 1;
+                let note = AcceptedChunk { seq: chunk.seq, obs_id: chunk.obs_id, key_action: chunk.key_action };
                 match self.executor.offer(chunk, t_ns) {
-                    Ok(_) => flags.chunk_accepted = true,
+                    Ok(_) => {
+                        flags.chunk_accepted = true;
+                        accepted_chunk = Some(note);
+                    }
                     Err(e) => {
                         self.counters.chunks_rejected += 1;
                         flags.chunk_rejected = true;
@@ -582,6 +604,9 @@ impl ControlLoop {
             ruckig_ns,
             qp_ns,
             teleop: teleop_tick,
+            qd_meas_rad_s: join(&[self.arms[0].measured_velocity_rad_s(), self.arms[1].measured_velocity_rad_s()]),
+            gripper_stroke_meas_m: self.measured_strokes(),
+            accepted_chunk,
         };
         &self.record
     }
