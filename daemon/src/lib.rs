@@ -22,6 +22,7 @@ pub mod recording;
 pub mod run_cmd;
 pub mod scenario;
 pub mod scenario_cmd;
+pub mod shadow;
 pub mod telemetry;
 pub mod teleop;
 pub mod teleop_cmd;

@@ -85,6 +85,10 @@ pub struct RunArgs {
     /// Length of each scripted episode (--episodes), s.
     #[arg(long, value_name = "SECONDS", default_value_t = 5.0)]
     pub episode_s: f64,
+    /// Shadow mode: listen to the real arms (nothing is sent to them) and drive a simulated twin seeded with their
+    /// measured pose instead, with the config's cameras; to watch a new policy or config before it moves anything.
+    #[arg(long)]
+    pub shadow: bool,
 }
 
 /// The daemon's clock for the policy runner (the same CLOCK_MONOTONIC as `MonoTime`).
@@ -195,7 +199,13 @@ struct WorldThread {
 
 impl WorldThread {
     fn start(config: &Config, clock: Arc<dyn Clock>) -> Result<WorldThread, String> {
-        let world_config = config.mock.world_config()?;
+        WorldThread::start_world(config.mock.world_config()?, clock)
+    }
+
+    fn start_world(
+        world_config: hvla_hil_mock::world::WorldConfig,
+        clock: Arc<dyn Clock>,
+    ) -> Result<WorldThread, String> {
         let world = World::new(world_config, clock, FaultSchedule::default());
         let network = world.network().clone();
         let world = Arc::new(Mutex::new(world));
@@ -311,8 +321,25 @@ struct Watch {
 
 fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, String> {
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock);
-    let in_process = config.in_process();
-    let world = if in_process { Some(WorldThread::start(config, clock.clone())?) } else { None };
+    // Shadow mode: the real buses are only listened to; the loop drives a twin seeded with their measured pose.
+    let shadow = if args.shadow {
+        let s = crate::shadow::Shadow::start(config, clock.clone(), Duration::from_secs(2))?;
+        let q = s.view().start_q_rad;
+        tracing::warn!(
+            "shadow mode: the real arms are listened to and sent nothing; the commands go to a simulated twin              seeded at left {:+.3?}, right {:+.3?}",
+            q[0],
+            q[1]
+        );
+        Some(s)
+    } else {
+        None
+    };
+    let in_process = config.in_process() || shadow.is_some();
+    let world = match &shadow {
+        Some(s) => Some(WorldThread::start_world(s.twin_world(config)?, clock.clone())?),
+        None if in_process => Some(WorldThread::start(config, clock.clone())?),
+        None => None,
+    };
     let network = world.as_ref().map(|w| w.network.clone());
     let profile = config.buses.firmware.map_or(FirmwareProfile::SDK_DEFAULT, FirmwareProfile::for_version);
     let mut rx_threads = Vec::new();
@@ -321,7 +348,11 @@ fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, Str
         rx_threads.extend(opened.rx_thread);
         Ok(opened.bus)
     };
-    let mut arms = [ArmIo::new(open(&config.buses.left)?, profile), ArmIo::new(open(&config.buses.right)?, profile)];
+    let (left_url, right_url) = match &shadow {
+        Some(_) => (bus::BusUrl::Mem { name: "left".into() }, bus::BusUrl::Mem { name: "right".into() }),
+        None => (config.buses.left.clone(), config.buses.right.clone()),
+    };
+    let mut arms = [ArmIo::new(open(&left_url)?, profile), ArmIo::new(open(&right_url)?, profile)];
     let lc = LoopConfig::from_config(config);
     let operator = bind_operator(args, in_process)?;
 
@@ -871,6 +902,18 @@ fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, Str
                         rec.sigma,
                         stop,
                     );
+                    if let Some(s) = &shadow {
+                        let v = s.view();
+                        tracing::info!(
+                            target: "hvla::status",
+                            real_motion_left_rad = v.max_motion_rad[0],
+                            real_motion_right_rad = v.max_motion_rad[1],
+                            "{t_s:8.3} s  shadow: real arms moved L {:.4} R {:.4} rad, hvla sent them {} frames",
+                            v.max_motion_rad[0],
+                            v.max_motion_rad[1],
+                            v.tx_frames[0] + v.tx_frames[1]
+                        );
+                    }
                     if let Some((r, _)) = &recording {
                         let line = r.progress_line();
                         tracing::info!(target: "hvla::status", recording = %line, "{t_s:8.3} s  {line}");
@@ -1006,6 +1049,17 @@ fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, Str
             prep.ik.chunks,
             prep.ik.prepared,
             prep.near_singular_chunks()
+        ));
+    }
+    if let Some(s) = shadow {
+        let v = s.finish();
+        crate::logging::report(&format!(
+            "  shadow: the real arms got {} frames from hvla (rx {} / {}), moved at most L {:.4} R {:.4} rad",
+            v.tx_frames[0] + v.tx_frames[1],
+            v.rx_frames[0],
+            v.rx_frames[1],
+            v.max_motion_rad[0],
+            v.max_motion_rad[1]
         ));
     }
     if let Some((progress, dropped)) = &recorded {

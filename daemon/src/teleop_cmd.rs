@@ -121,6 +121,7 @@ pub fn run(args: &TeleopArgs) -> ExitCode {
         task: args.task.clone(),
         episodes: args.episodes,
         episode_s: args.episode_s,
+        shadow: false,
     };
     run_cmd::run_teleop(&config, &run_args, demo.then_some(DEMO_S))
 }
