@@ -6,7 +6,8 @@ use clap::{Args, Parser, Subcommand};
 use hvla_drivers::protocol::{FirmwareProfile, FirmwareVersion};
 
 use crate::{
-    calibrate_cmd, can_dump, can_tool, check_cmd, ctl_cmd, dataset_cmd, mock_cmd, run_cmd, scenario_cmd, teleop_cmd,
+    calibrate_cmd, can_dump, can_tool, check_cmd, commission_cmd, ctl_cmd, dataset_cmd, mock_cmd, run_cmd,
+    scenario_cmd, teleop_cmd,
 };
 
 /// hvla: the on-robot runtime for the H-VLA policy on AgileX PiPER arms.
@@ -74,6 +75,15 @@ pub enum Command {
     /// loads, and prints the calibration hash. `hvla calibrate annotate IMAGES_DIR --listen 127.0.0.1:PORT`
     /// serves the click helper.
     Calibrate(calibrate_cmd::CalibrateArgs),
+    /// Checks of one real arm that settle the protocol's VERIFY items into firmware_profile.toml.
+    ///
+    /// `hvla commission --arm left [CONFIG] [--allow-motion] [--allow-flash-write] [--out PATH]`: reads first
+    /// (firmware, feedback and leader rates, limits, zero variant, joint-vs-motor offsets); the unit check writes
+    /// flash (0x475, 0x477 factory limits) only with --allow-flash-write or a y/N answer, after recording the
+    /// current limits, and writes them back, verified; the J6 step moves the arm (10 % speed, from the measured
+    /// pose and back) only with --allow-motion or a y/N answer. Skipped steps leave their items verified = false
+    /// with the reason. Exit 0: the profile's path on stdout; exit 1: refused, with the named reason.
+    Commission(commission_cmd::CommissionArgs),
     /// Tools for recorded LeRobot v3.0 datasets.
     #[command(subcommand)]
     Dataset(dataset_cmd::DatasetCommand),
@@ -150,6 +160,7 @@ pub fn run(cli: Cli) -> ExitCode {
         Command::Ctl(args) => ctl_cmd::run(&args),
         Command::Scenario(args) => scenario_cmd::run(&args),
         Command::Calibrate(args) => calibrate_cmd::run(&args),
+        Command::Commission(args) => commission_cmd::run(&args),
         Command::Dataset(command) => dataset_cmd::run(&command),
     }
 }

@@ -37,7 +37,7 @@ use hvla_safety::collision::CollisionConfig;
 use hvla_safety::ik::IkConfig;
 use hvla_safety::kinematics::{ArmModel, ArmSide, KinematicsError, Workcell, ZeroVariant};
 use hvla_safety::projection::ProjectionConfig;
-use hvla_safety::supervisor::{ShutdownConfig, SupervisorConfig};
+use hvla_safety::supervisor::{CommissioningProfile, ShutdownConfig, SupervisorConfig};
 use nalgebra::Isometry3;
 use serde::Deserialize;
 
@@ -185,6 +185,10 @@ pub struct Config {
     pub teleop: TeleopConfig,
     /// `[calibration]` (from the included file).
     pub calibration: CalibrationConfig,
+    /// `firmware_profile`: the `hvla commission` result (resolved against the config's folder), if given.
+    pub firmware_profile: Option<PathBuf>,
+    /// What the supervisor reads from it per arm, `[left, right]` (loaded and checked with the config).
+    pub commissioning: [Option<CommissioningProfile>; 2],
 }
 
 /// The main file as written.
@@ -227,6 +231,8 @@ struct MainFile {
     teleop: TeleopConfig,
     /// Inline instead of included (what `hvla check` prints).
     calibration: Option<CalibrationConfig>,
+    /// `firmware_profile.toml` written by `hvla commission`, relative to this file.
+    firmware_profile: Option<String>,
 }
 
 /// The included file: only `[calibration]`.
@@ -435,6 +441,26 @@ impl Config {
         let mut kinematics = file.kinematics;
         kinematics.urdf_path = kinematics.urdf_path.map(|p| includes.resolve(&p));
 
+        // The commissioning profile is read with the config, so that a broken one stops `hvla check` and every
+        // start, not only the supervisor's later use of it.
+        let firmware_profile = file.firmware_profile.as_ref().map(|p| includes.resolve(Path::new(p)));
+        let mut commissioning = [None, None];
+        if let Some(path) = &firmware_profile {
+            match crate::commission::profile::FirmwareProfileFile::load(path) {
+                Ok(f) => {
+                    commissioning = [
+                        f.left.as_ref().and_then(|a| a.commissioning_profile()),
+                        f.right.as_ref().and_then(|a| a.commissioning_profile()),
+                    ]
+                }
+                Err(e) => problems.push(ConfigKeyError::new(
+                    "firmware_profile",
+                    format!("\"{}\"", path.display()),
+                    format!("a firmware profile that loads ({e})"),
+                )),
+            }
+        }
+
         let config = Config {
             control: file.control,
             buses: file.buses,
@@ -452,9 +478,16 @@ impl Config {
             kinematics,
             teleop: file.teleop,
             calibration,
+            firmware_profile,
+            commissioning,
         };
         problems.extend(config.problems());
         if problems.is_empty() { Ok(config) } else { Err(ConfigError::Invalid(problems)) }
+    }
+
+    /// The commissioning profiles of `[left, right]` (`firmware_profile`), for the supervisor and the start-up gates.
+    pub fn commissioning_profiles(&self) -> [Option<CommissioningProfile>; 2] {
+        self.commissioning
     }
 
     /// Every problem of this config (empty when it is valid): each section, then the checks across sections.

@@ -5,6 +5,8 @@ pub mod can_dump;
 pub mod can_tool;
 pub mod check_cmd;
 pub mod cli;
+pub mod commission;
+pub mod commission_cmd;
 pub mod config;
 pub mod control;
 pub mod ctl_cmd;

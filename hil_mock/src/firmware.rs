@@ -4,7 +4,8 @@
 //! 40 Hz (0x261–0x266), query replies and 0x476 acks, enable bits, modes, MOVE J tracking with the
 //! speed % and limits, no command watchdog (it holds its last target forever), e-stop damping sag,
 //! the reset power-cut drop, targets beyond the firmware limits → status 0x04. The end pose comes
-//! from the protocol's DH table ([`crate::dh`]).
+//! from the protocol's DH table ([`crate::dh`]). [`FirmwareVariant`] sets how one unit answers the protocol's
+//! VERIFY items (units, zero, motor offsets, 0x477 polarity, rates), for `hvla commission` and its tests.
 
 use std::collections::VecDeque;
 
@@ -40,6 +41,57 @@ pub struct FollowerConfig {
     pub power_cut_drop_rad_s: f64,
     /// Holding current reported per joint while enabled, A.
     pub holding_current_a: f64,
+    /// How this unit answers where the sources disagree (protocol section 2.8); the default is the one
+    /// hil_mock always simulated.
+    pub variant: FirmwareVariant,
+}
+
+/// The answers one firmware build gives to the protocol document's VERIFY items, so that `hvla commission`
+/// can be tested against each hypothesis (and against a unit that fits none).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FirmwareVariant {
+    /// Unit of the max joint speed it sends in 0x473 and reads in 0x474, rad/s per raw count
+    /// (piper_sdk: 0.001; the protocol transcription and pyAgxArm: 0.01).
+    pub speed_rad_s_per_raw: f64,
+    /// Unit of the max acceleration it sends in 0x47C, rad/s² per raw count (piper_sdk: 0.001; pyAgxArm: 0.01).
+    /// 0x475 is read in 0.01 rad/s² (every source agrees).
+    pub accel_rad_s2_per_raw: f64,
+    /// The J2/J3 zero its end pose (0x2A2–0x2A4) uses; `None`: the one its firmware string implies.
+    pub end_pose_zero: Option<DhOffsets>,
+    /// Added to the joint angles before the end pose is computed: a zero that fits neither variant.
+    pub end_pose_joint_bias_rad: [f64; 6],
+    /// Joint angle (0x2A5–0x2A7) minus motor position (0x251–0x256), per joint.
+    pub joint_minus_motor_rad: [f64; 6],
+    /// The 0x477 byte-2 value that switches the 0x481–0x486 feedback on (the other of 0x01/0x02 switches it off).
+    pub link_feedback_on_code: u8,
+    /// Whether 0x481–0x486 (all zero, as pyAgxArm reports) are sent at power-on.
+    pub link_feedback_initially_on: bool,
+    /// Rate of 0x2A1–0x2A8 and 0x251–0x256, Hz.
+    pub high_rate_hz: f64,
+    /// Rate of 0x261–0x266 (and 0x481–0x486 when on), Hz.
+    pub low_rate_hz: f64,
+    /// Max speeds in flash at power-on, when a user changed them from the factory values; rad/s.
+    pub flash_max_speed_rad_s: Option<[f64; 6]>,
+    /// Max accelerations in flash at power-on, when changed from the factory values; rad/s².
+    pub flash_max_accel_rad_s2: Option<[f64; 6]>,
+}
+
+impl Default for FirmwareVariant {
+    fn default() -> Self {
+        FirmwareVariant {
+            speed_rad_s_per_raw: 1e-3,
+            accel_rad_s2_per_raw: 1e-3,
+            end_pose_zero: None,
+            end_pose_joint_bias_rad: [0.0; 6],
+            joint_minus_motor_rad: [0.0; 6],
+            link_feedback_on_code: 0x01,
+            link_feedback_initially_on: false,
+            high_rate_hz: 200.0,
+            low_rate_hz: 40.0,
+            flash_max_speed_rad_s: None,
+            flash_max_accel_rad_s2: None,
+        }
+    }
 }
 
 /// piper_sdk's joint limits (protocol section 6.1), firmware coordinates. J2's 3.14 is the SDK's number, not π.
@@ -62,12 +114,14 @@ impl Default for FollowerConfig {
             estop_sag_rad_s: 0.05,
             power_cut_drop_rad_s: 1.5,
             holding_current_a: 0.3,
+            variant: FirmwareVariant::default(),
         }
     }
 }
 
-const HIGH_PERIOD_NS: u64 = 5_000_000;
-const LOW_PERIOD_NS: u64 = 25_000_000;
+fn period_ns(hz: f64) -> u64 {
+    (1e9 / hz.max(1e-3)).round() as u64
+}
 
 /// One simulated follower arm.
 #[derive(Debug, Clone)]
@@ -96,6 +150,10 @@ pub struct FollowerFirmware {
     /// The limits it reports and enforces (flash; 0x474 and 0x477 set them).
     pub limits_rad: [(f64, f64); 6],
     pub max_speed_rad_s: [f64; 6],
+    /// The max accelerations it reports and obeys (flash; 0x475 and 0x477 set them), rad/s².
+    pub max_accel_rad_s2: [f64; 6],
+    /// Whether it sends 0x481–0x486 (0x477 byte 2 switches it).
+    pub link_feedback_on: bool,
     pub stroke_m: f64,
     pub target_stroke_m: f64,
     pub gripper_enabled: bool,
@@ -151,7 +209,8 @@ const TARGET_STREAM_GAP_S: f64 = 0.0125;
 impl FollowerFirmware {
     /// Powered, disabled, standby, at the configured initial pose.
     pub fn new(config: FollowerConfig, start: MonoTime) -> FollowerFirmware {
-        let offsets = if config.firmware.has_new_j2_j3_zero() { DhOffsets::New } else { DhOffsets::Old };
+        let implied = if config.firmware.has_new_j2_j3_zero() { DhOffsets::New } else { DhOffsets::Old };
+        let offsets = config.variant.end_pose_zero.unwrap_or(implied);
         FollowerFirmware {
             offsets,
             q_rad: config.initial_q_rad,
@@ -169,7 +228,9 @@ impl FollowerFirmware {
             dropping: false,
             target_over_limit: false,
             limits_rad: config.limits_rad,
-            max_speed_rad_s: config.max_speed_rad_s,
+            max_speed_rad_s: config.variant.flash_max_speed_rad_s.unwrap_or(config.max_speed_rad_s),
+            max_accel_rad_s2: config.variant.flash_max_accel_rad_s2.unwrap_or(config.max_accel_rad_s2),
+            link_feedback_on: config.variant.link_feedback_initially_on,
             stroke_m: config.initial_stroke_m,
             target_stroke_m: config.initial_stroke_m,
             gripper_enabled: false,
@@ -193,7 +254,11 @@ impl FollowerFirmware {
     }
 
     fn profile(&self) -> FirmwareProfile {
-        FirmwareProfile::for_version(self.config.firmware)
+        FirmwareProfile {
+            joint_max_speed_rad_s_per_raw: self.config.variant.speed_rad_s_per_raw,
+            motor_max_accel_rad_s2_per_raw: self.config.variant.accel_rad_s2_per_raw,
+            ..FirmwareProfile::for_version(self.config.firmware)
+        }
     }
 
     fn ack(&mut self, id: u16) {
@@ -288,7 +353,7 @@ impl FollowerFirmware {
                         }
                         LimitQueryKind::MaxAccel => self.queue(Message::MotorMaxAccelFeedback(MotorMaxAccelFeedback {
                             motor: q.motor,
-                            max_accel_rad_s2: self.config.max_accel_rad_s2[i],
+                            max_accel_rad_s2: self.max_accel_rad_s2[i],
                             reserved: [0; 5],
                         })),
                         LimitQueryKind::Unknown(_) => {}
@@ -309,7 +374,16 @@ impl FollowerFirmware {
                 }
                 self.ack(0x474);
             }
-            Message::JointConfig(_) => self.ack(0x475),
+            Message::JointConfig(c) => {
+                if c.accel_valid == AeFlag::Yes
+                    && let Some(a) = c.max_accel_rad_s2
+                {
+                    for i in all_or_one(c.motor) {
+                        self.max_accel_rad_s2[i] = a;
+                    }
+                }
+                self.ack(0x475)
+            }
             Message::ParamQuerySet(p) => {
                 match p.query {
                     ParamQueryKind::GripperParams => {
@@ -333,9 +407,16 @@ impl FollowerFirmware {
                     }
                     _ => {}
                 }
+                let switch = p.link_feedback.raw();
+                if switch == 0x01 || switch == 0x02 {
+                    self.link_feedback_on = switch == self.config.variant.link_feedback_on_code;
+                }
                 if p.set_defaults == SetDefaults::AllJointLimits {
                     self.limits_rad = self.config.limits_rad;
                     self.max_speed_rad_s = self.config.max_speed_rad_s;
+                    self.max_accel_rad_s2 = self.config.max_accel_rad_s2;
+                    self.ack(0x477);
+                } else if switch != 0x00 {
                     self.ack(0x477);
                 }
             }
@@ -413,7 +494,7 @@ impl FollowerFirmware {
             let powered = self.enabled[i] && !faults.motor_disabled(i);
             if tracking && powered {
                 let v_max = self.max_speed_rad_s[i] * self.speed_pct as f64 / 100.0;
-                let a_max = self.config.max_accel_rad_s2[i];
+                let a_max = self.max_accel_rad_s2[i];
                 // Follow a streamed target with its velocity as feed-forward, and close the remaining gap as
                 // fast as the position loop's lag and the acceleration limit (so it can still stop without
                 // overshoot) allow, within the speed %.
@@ -469,8 +550,8 @@ impl FollowerFirmware {
         if faults.feedback_stop {
             // A controller that stopped talking: nothing at all, and pending replies are lost.
             self.replies.clear();
-            self.next_high_ns = now.as_nanos() + HIGH_PERIOD_NS;
-            self.next_low_ns = now.as_nanos() + LOW_PERIOD_NS;
+            self.next_high_ns = now.as_nanos() + period_ns(self.config.variant.high_rate_hz);
+            self.next_low_ns = now.as_nanos() + period_ns(self.config.variant.low_rate_hz);
             return;
         }
         for _ in 0..4 {
@@ -483,11 +564,11 @@ impl FollowerFirmware {
             self.frozen_q_rad = None;
         }
         while self.next_high_ns <= now.as_nanos() {
-            self.next_high_ns += HIGH_PERIOD_NS;
+            self.next_high_ns += period_ns(self.config.variant.high_rate_hz);
             self.emit_high(faults, bus);
         }
         while self.next_low_ns <= now.as_nanos() {
-            self.next_low_ns += LOW_PERIOD_NS;
+            self.next_low_ns += period_ns(self.config.variant.low_rate_hz);
             self.emit_low(faults, bus);
         }
     }
@@ -536,7 +617,8 @@ impl FollowerFirmware {
             communication_error: JointBits(faults.comm_error_bits),
         };
         self.send_message(bus, Message::ArmStatus(status));
-        let (xyz, rpy) = reported_end_pose(&q, self.offsets);
+        let biased: [f64; 6] = core::array::from_fn(|i| q[i] + self.config.variant.end_pose_joint_bias_rad[i]);
+        let (xyz, rpy) = reported_end_pose(&biased, self.offsets);
         self.send_message(bus, Message::EndPoseXy(PoseXy { x_m: xyz[0], y_m: xyz[1] }));
         self.send_message(bus, Message::EndPoseZRoll(PoseZRoll { z_m: xyz[2], roll_rad: rpy[0] }));
         self.send_message(bus, Message::EndPosePitchYaw(PosePitchYaw { pitch_rad: rpy[1], yaw_rad: rpy[2] }));
@@ -560,7 +642,8 @@ impl FollowerFirmware {
         for j in JointIndex::ALL {
             let i = j.zero_based();
             // The motor position sees the physical angle when it "follows" a drift, else what the joint reports.
-            let motor_q = if faults.motor_pos_follows_drift { physical[i] } else { q[i] };
+            let joint_q = if faults.motor_pos_follows_drift { physical[i] } else { q[i] };
+            let motor_q = joint_q - self.config.variant.joint_minus_motor_rad[i];
             let current = if self.enabled[i] { self.config.holding_current_a } else { 0.0 } + faults.extra_current_a[i];
             self.send_message(
                 bus,
@@ -598,6 +681,12 @@ impl FollowerFirmware {
                     },
                 ),
             );
+        }
+        if self.link_feedback_on {
+            // Deprecated per-link V/acc feedback: still sent, all zero (pyAgxArm); hvla does not decode it.
+            for id in 0x481..=0x486u16 {
+                self.send(bus, Frame::from_payload(id, [0; 8]));
+            }
         }
     }
 

@@ -42,6 +42,9 @@ struct MockArmOut {
 /// The main file's layout, calibration inline.
 #[derive(Serialize)]
 struct ResolvedFile<'a> {
+    /// First: a plain value, which TOML must have before the tables.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    firmware_profile: Option<String>,
     control: &'a ControlConfig,
     buses: &'a BusesConfig,
     mock: MockOut<'a>,
@@ -107,6 +110,7 @@ pub(crate) fn resolved_toml(config: &Config, origin: &str) -> Result<String, Str
     }
     let arm = |a: &crate::mock_cmd::ArmConfig| MockArmOut { initial_q_rad: a.initial_q_rad };
     let file = ResolvedFile {
+        firmware_profile: config.firmware_profile.as_ref().map(|p| p.display().to_string()),
         control: &config.control,
         buses: &config.buses,
         mock: MockOut {

@@ -53,6 +53,8 @@ pub struct LoopConfig {
     pub limits_tolerance_rad: f64,
     /// 0x151 speed while streaming targets (MOVE J), %.
     pub stream_speed_pct: u8,
+    /// The `firmware_profile` offsets, `[left, right]` (`hvla commission`).
+    pub commissioning: [Option<hvla_safety::supervisor::CommissioningProfile>; 2],
 }
 
 impl LoopConfig {
@@ -78,6 +80,7 @@ impl LoopConfig {
             queries: Default::default(),
             limits_tolerance_rad: config.supervisor.startup.limits_tolerance_rad,
             stream_speed_pct: config.control.stream_speed_pct,
+            commissioning: config.commissioning_profiles(),
         }
     }
 }
@@ -193,11 +196,12 @@ pub fn gates(
     clock: Arc<dyn hvla_drivers::time::Clock>,
 ) -> Result<[Box<ArmGate>; 2], StartupError> {
     let models = [load_model(config, ZeroVariant::UrdfOriginal)?, load_model(config, ZeroVariant::Shifted2Deg)?];
+    let profiles = config.commissioning_profiles();
     let make = |arm| -> Result<Box<ArmGate>, StartupError> {
         let gate = crate::gate::SupervisorEnableGate::new(
             arm,
             &config.supervisor.startup,
-            None,
+            profiles[if arm == ArmSide::Left { 0 } else { 1 }],
             models.clone(),
             crate::gate::ZeroVariantChoice::FromFirmware,
             clock.clone(),
@@ -261,7 +265,17 @@ pub fn build(
 ) -> Result<ControlLoop, StartupError> {
     let dt_s = 1.0 / config.tick_hz;
     let cfg_err = |detail: String| StartupError::Config { detail };
-    let supervisor = Supervisor::new(config.supervisor.clone(), None).map_err(|e| cfg_err(e.to_string()))?;
+    // The supervisor takes one profile for the pair: only when both arms' offsets agree to the motor feedback's
+    // 0.001 rad step (else the start-up gates still check each arm, and the pre-flight note says the watchdog is off).
+    let pair_profile = match config.commissioning {
+        [Some(l), Some(r)]
+            if (0..6).all(|j| (l.joint_minus_motor_rad[j] - r.joint_minus_motor_rad[j]).abs() <= 1e-3) =>
+        {
+            Some(l)
+        }
+        _ => None,
+    };
+    let supervisor = Supervisor::new(config.supervisor.clone(), pair_profile).map_err(|e| cfg_err(e.to_string()))?;
     let scene = CollisionScene::new(&config.collision, &model).map_err(|e| cfg_err(e.to_string()))?;
     if scene.pair_count() > CANDIDATES {
         return Err(StartupError::TooManyPairs { pairs: scene.pair_count(), capacity: CANDIDATES });
