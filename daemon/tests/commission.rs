@@ -406,3 +406,45 @@ fn the_cli_refuses_with_exit_1_and_the_reason() {
     assert!(stderr.contains("hvla commission:"), "{stderr}");
     assert!(!dir.join("p.toml").exists());
 }
+
+/// Commissions both arms (each in its own in-process world of `variant` followers) into `dir`, and
+/// returns the daemon config that names the profile.
+fn commissioned_config(dir: &std::path::Path, variant: FirmwareVariant) -> Config {
+    let path = dir.join("firmware_profile.toml");
+    for side in ["left", "right"] {
+        let world =
+            WorldConfig { left: follower(variant.clone()), right: follower(variant.clone()), ..Default::default() };
+        let url = format!("mem:{side}").parse().unwrap();
+        let mut link = SimLink::new(world, &url, None).unwrap();
+        let r = commission(&mut link, &url.to_string(), false, &models(), ALL, &mut |_| false).unwrap();
+        FirmwareProfileFile::write_merged(&path, side, r.profile).unwrap();
+    }
+    let text = format!("firmware_profile = \"firmware_profile.toml\"\n{}", hvla_daemon::config::DEFAULT_CONFIG_TOML);
+    std::fs::write(dir.join("hvla.toml"), text).unwrap();
+    std::fs::write(dir.join("calibration.toml"), hvla_daemon::config::DEFAULT_CALIBRATION_TOML).unwrap();
+    Config::load(&dir.join("hvla.toml")).unwrap()
+}
+
+#[test]
+fn the_daemon_uses_the_profile_in_pre_flight_and_at_enable() {
+    use hvla_daemon::control::sim::SimRig;
+    use hvla_hil_mock::faults::FaultSchedule;
+
+    // Without a profile the pre-flight list says the checks are off.
+    let plain = SimRig::new(&Config::default_in_process(), WorldConfig::default(), FaultSchedule::default()).unwrap();
+    assert!(!plain.ctl.supervisor_preflight_notes().is_empty());
+
+    // With the profile of these arms: the note is gone and the arms enable and run (joint and motor agree).
+    let config = commissioned_config(&scratch(), FirmwareVariant::default());
+    assert!(config.commissioning_profiles().iter().all(Option::is_some));
+    let mut rig = SimRig::new(&config, WorldConfig::default(), FaultSchedule::default()).unwrap();
+    assert!(rig.ctl.supervisor_preflight_notes().is_empty(), "{:?}", rig.ctl.supervisor_preflight_notes());
+    rig.enable_and_run().unwrap();
+
+    // A profile measured on other arms (J2's motor 0.02 rad off): the start-up gate refuses to enable.
+    let offsets = FirmwareVariant { joint_minus_motor_rad: [0.0, 0.02, 0.0, 0.0, 0.0, 0.0], ..Default::default() };
+    let config = commissioned_config(&scratch(), offsets);
+    let mut rig = SimRig::new(&config, WorldConfig::default(), FaultSchedule::default()).unwrap();
+    let e = rig.enable_and_run().unwrap_err();
+    assert!(e.contains("Holding"), "{e}");
+}
