@@ -21,6 +21,9 @@
 //! initial_q_rad = [0.0, 0.5, -0.5, 0.0, 0.0, 0.0]   # firmware coordinates, within the firmware limits
 //! [right]
 //! initial_q_rad = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+//! [right.variant]               # optional: how this unit answers the protocol's VERIFY items (hil_mock's
+//! speed_rad_s_per_raw = 0.01    # FirmwareVariant; for `hvla commission`): units, end_pose_zero = "old"|"new",
+//! track_lag_s = 0.05            # end_pose_joint_bias_rad, joint_minus_motor_rad, link_feedback_on_code, rates
 //! ```
 
 use std::io::Write;
@@ -176,6 +179,101 @@ impl MockLeaderConfig {
 pub struct ArmConfig {
     /// Initial joint angles, firmware coordinates, rad (default: the rest pose, all zero).
     pub initial_q_rad: Option<[f64; 6]>,
+    /// `[left.variant]`: how this simulated unit answers the protocol's VERIFY items (default: hil_mock's).
+    pub variant: Option<MockVariantConfig>,
+}
+
+/// `[left.variant]` / `[mock.left.variant]`: hil_mock's `FirmwareVariant` and MOVE J lag, every key optional
+/// (`hvla commission` against a unit with other units, zero, offsets, polarity or rates).
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct MockVariantConfig {
+    /// 0x473/0x474 max speed unit, rad/s per raw (0.001 piper_sdk, 0.01 pyAgxArm).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub speed_rad_s_per_raw: Option<f64>,
+    /// 0x47C max acceleration unit, rad/s² per raw.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub accel_rad_s2_per_raw: Option<f64>,
+    /// The end pose's J2/J3 zero: "old" (< S-V1.6-3) or "new"; default: the firmware string's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub end_pose_zero: Option<String>,
+    /// Added to the joints before the end pose is computed (a zero fitting neither), rad.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub end_pose_joint_bias_rad: Option<[f64; 6]>,
+    /// Joint angle − motor position per joint, rad.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub joint_minus_motor_rad: Option<[f64; 6]>,
+    /// The 0x477 byte-2 value that switches 0x481–0x486 on: 1 or 2.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub link_feedback_on_code: Option<u8>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub link_feedback_initially_on: Option<bool>,
+    /// 0x2A1–0x2A8 / 0x251–0x256 and 0x261–0x266 rates, Hz.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub high_rate_hz: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub low_rate_hz: Option<f64>,
+    /// The MOVE J position loop's lag, s.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub track_lag_s: Option<f64>,
+}
+
+impl MockVariantConfig {
+    /// Applies the keys to `c`, or names the first bad one (`key` is the table's name).
+    pub fn apply(&self, key: &str, c: &mut FollowerConfig) -> Result<(), String> {
+        let positive = |name: &str, v: Option<f64>, max: f64| match v {
+            Some(x) if !(x.is_finite() && x > 0.0 && x <= max) => {
+                Err(format!("{key}.{name} = {x} is not allowed: expected more than 0, at most {max}"))
+            }
+            _ => Ok(v),
+        };
+        let v = &mut c.variant;
+        if let Some(u) = positive("speed_rad_s_per_raw", self.speed_rad_s_per_raw, 1.0)? {
+            v.speed_rad_s_per_raw = u;
+        }
+        if let Some(u) = positive("accel_rad_s2_per_raw", self.accel_rad_s2_per_raw, 1.0)? {
+            v.accel_rad_s2_per_raw = u;
+        }
+        if let Some(hz) = positive("high_rate_hz", self.high_rate_hz, 1000.0)? {
+            v.high_rate_hz = hz;
+        }
+        if let Some(hz) = positive("low_rate_hz", self.low_rate_hz, 1000.0)? {
+            v.low_rate_hz = hz;
+        }
+        if let Some(lag) = positive("track_lag_s", self.track_lag_s, 1.0)? {
+            c.track_lag_s = lag;
+        }
+        v.end_pose_zero = match self.end_pose_zero.as_deref() {
+            None => None,
+            Some("old") => Some(hvla_hil_mock::dh::DhOffsets::Old),
+            Some("new") => Some(hvla_hil_mock::dh::DhOffsets::New),
+            Some(other) => {
+                return Err(format!("{key}.end_pose_zero = \"{other}\" is not allowed: expected \"old\" or \"new\""));
+            }
+        };
+        for (name, value, slot) in [
+            ("end_pose_joint_bias_rad", self.end_pose_joint_bias_rad, &mut v.end_pose_joint_bias_rad),
+            ("joint_minus_motor_rad", self.joint_minus_motor_rad, &mut v.joint_minus_motor_rad),
+        ] {
+            if let Some(a) = value {
+                if let Some(x) = a.iter().find(|x| !(x.is_finite() && x.abs() <= 0.5)) {
+                    return Err(format!("{key}.{name} contains {x}: expected six angles within ±0.5 rad"));
+                }
+                *slot = a;
+            }
+        }
+        match self.link_feedback_on_code {
+            None => {}
+            Some(code @ (1 | 2)) => v.link_feedback_on_code = code,
+            Some(other) => {
+                return Err(format!("{key}.link_feedback_on_code = {other} is not allowed: expected 1 or 2"));
+            }
+        }
+        if let Some(on) = self.link_feedback_initially_on {
+            v.link_feedback_initially_on = on;
+        }
+        Ok(())
+    }
 }
 
 impl MockConfig {
@@ -215,20 +313,23 @@ impl MockConfig {
     /// The world these settings describe (everything not in the file at hil_mock's defaults).
     pub fn world_config(&self) -> Result<WorldConfig, String> {
         let firmware = self.firmware_version()?;
-        let follower = |arm: &ArmConfig| {
+        let follower = |arm: &ArmConfig, key: &str| -> Result<FollowerConfig, String> {
             let mut c = FollowerConfig { firmware, ..FollowerConfig::default() };
             if let Some(q) = arm.initial_q_rad {
                 c.initial_q_rad = q;
             }
-            c
+            if let Some(v) = &arm.variant {
+                v.apply(key, &mut c)?;
+            }
+            Ok(c)
         };
         let leader = |c: &Option<MockLeaderConfig>, key: &str| -> Result<LeaderConfig, String> {
             c.as_ref().map_or(Ok(LeaderConfig::default()), |c| c.leader_config(key))
         };
         Ok(WorldConfig {
             seed: self.seed,
-            left: follower(&self.left),
-            right: follower(&self.right),
+            left: follower(&self.left, "left.variant")?,
+            right: follower(&self.right, "right.variant")?,
             left_leader: Some(leader(&self.left_leader, "mock.left_leader")?),
             right_leader: Some(leader(&self.right_leader, "mock.right_leader")?),
             ..Default::default()

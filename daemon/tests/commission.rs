@@ -388,6 +388,34 @@ fn the_cli_commissions_an_in_process_arm() {
 }
 
 #[test]
+fn the_cli_refuses_an_arm_that_fits_no_hypothesis() {
+    let dir = scratch();
+    // `[mock.left.variant]`: a simulated unit whose 0x47C is in neither documented unit.
+    let mut table: toml::Table = toml::from_str(hvla_daemon::config::DEFAULT_CONFIG_TOML).unwrap();
+    let variant: toml::Table = toml::from_str("accel_rad_s2_per_raw = 0.0001\ntrack_lag_s = 0.05").unwrap();
+    let mut left = toml::Table::new();
+    left.insert("variant".into(), variant.into());
+    table.get_mut("mock").and_then(|m| m.as_table_mut()).unwrap().insert("left".into(), left.into());
+    std::fs::write(dir.join("hvla.toml"), toml::to_string(&table).unwrap()).unwrap();
+    std::fs::write(dir.join("calibration.toml"), hvla_daemon::config::DEFAULT_CALIBRATION_TOML).unwrap();
+    let out = dir.join("p.toml");
+    let run = Command::new(env!("CARGO_BIN_EXE_hvla"))
+        .args(["commission", "--arm", "left", "--allow-motion", "--allow-flash-write", "--out"])
+        .arg(&out)
+        .arg(dir.join("hvla.toml"))
+        .output()
+        .unwrap();
+    assert_eq!(run.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(stderr.contains("commissioning refused (accel_unit_unknown)"), "{stderr}");
+    assert!(!out.exists(), "no profile from a refused arm");
+    // The same config resolves and loads back through `hvla check` (the variant is part of [mock]).
+    let check = Command::new(env!("CARGO_BIN_EXE_hvla")).arg("check").arg(dir.join("hvla.toml")).output().unwrap();
+    let resolved = String::from_utf8_lossy(&check.stdout);
+    assert!(check.status.success() && resolved.contains("accel_rad_s2_per_raw"), "{resolved}");
+}
+
+#[test]
 fn the_cli_refuses_with_exit_1_and_the_reason() {
     let dir = scratch();
     // Bus to an arm that is not there: a mem: bus the world does not offer.

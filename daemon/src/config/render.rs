@@ -37,6 +37,8 @@ struct MockOut<'a> {
 struct MockArmOut {
     #[serde(skip_serializing_if = "Option::is_none")]
     initial_q_rad: Option<[f64; 6]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    variant: Option<crate::mock_cmd::MockVariantConfig>,
 }
 
 /// The main file's layout, calibration inline.
@@ -108,7 +110,8 @@ pub(crate) fn resolved_toml(config: &Config, origin: &str) -> Result<String, Str
     if let Some(table) = supervisor.as_object_mut() {
         table.remove("shutdown");
     }
-    let arm = |a: &crate::mock_cmd::ArmConfig| MockArmOut { initial_q_rad: a.initial_q_rad };
+    let arm =
+        |a: &crate::mock_cmd::ArmConfig| MockArmOut { initial_q_rad: a.initial_q_rad, variant: a.variant.clone() };
     let file = ResolvedFile {
         firmware_profile: config.firmware_profile.as_ref().map(|p| p.display().to_string()),
         control: &config.control,
