@@ -9,9 +9,12 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use hvla_daemon::commission::link::SimLink;
 use hvla_daemon::commission::profile::{FirmwareProfileFile, Method};
-use hvla_daemon::commission::{Permissions, Refusal, Report, commission};
+use hvla_daemon::commission::{
+    Permissions, Refusal, Report, commission, step_response, unit_by_plausibility, units_matching,
+};
 use hvla_daemon::config::Config;
 use hvla_drivers::protocol::FirmwareVersion;
+use hvla_drivers::time::MonoTime;
 use hvla_hil_mock::dh::DhOffsets;
 use hvla_hil_mock::faults::ArmName;
 use hvla_hil_mock::firmware::{FirmwareVariant, FollowerConfig};
@@ -475,4 +478,35 @@ fn the_daemon_uses_the_profile_in_pre_flight_and_at_enable() {
     let mut rig = SimRig::new(&config, WorldConfig::default(), FaultSchedule::default()).unwrap();
     let e = rig.enable_and_run().unwrap_err();
     assert!(e.contains("Holding"), "{e}");
+}
+
+#[test]
+fn the_unit_and_step_rules_on_their_own() {
+    // Factory replies: only one hypothesis fits 3 rad/s within 10 %.
+    assert_eq!(units_matching(&[3000.0; 6], 3.0, 0.1), vec![1e-3]);
+    assert_eq!(units_matching(&[300.0; 6], 3.0, 0.1), vec![1e-2]);
+    assert!(units_matching(&[30.0; 6], 3.0, 0.1).is_empty());
+    // Plausibility: raw 2000 is 2 rad/s or 20 rad/s (implausible): one fits. Raw 300 is 0.3 or 3 rad/s: both,
+    // the nearer the documented 3 rad/s wins. Raw 50000 accel is 50 or 500 rad/s²: none, with both candidates.
+    assert_eq!(unit_by_plausibility(&[2000.0; 6], (0.05, 3.3), 3.0), Ok((1e-3, 1)));
+    assert_eq!(unit_by_plausibility(&[300.0; 6], (0.05, 3.3), 3.0), Ok((1e-2, 2)));
+    let none = unit_by_plausibility(&[50000.0; 6], (0.1, 10.0), 5.0).unwrap_err();
+    assert_eq!(none.len(), 2);
+    assert!((none[0][1] - 50.0).abs() < 1e-9 && (none[1][1] - 500.0).abs() < 1e-9, "{none:?}");
+
+    // A first-order response with 10 ms dead time and τ = 40 ms, sampled at 200 Hz: recovered exactly enough.
+    let t0 = MonoTime::from_nanos(1_000_000_000);
+    let samples: Vec<(MonoTime, f64)> = (1..200)
+        .map(|k| {
+            let t = k as f64 * 0.005;
+            let q = if t < 0.01 { 0.0 } else { 0.05 * (1.0 - (-(t - 0.01) / 0.04).exp()) };
+            (MonoTime::from_nanos(1_000_000_000 + k * 5_000_000), q)
+        })
+        .collect();
+    let lag = step_response(t0, 0.0, 0.05, 10, &samples);
+    assert!((lag.tail_time_constant_s - 0.04).abs() < 1e-6, "{lag:?}");
+    assert!((lag.dead_time_s - 0.015).abs() < 1e-9, "{lag:?}");
+    assert!((lag.t63_s - (0.01 + 0.04)).abs() <= 0.005, "{lag:?}");
+    assert!((lag.t95_s - (0.01 + 0.04 * 20f64.ln())).abs() <= 0.005, "{lag:?}");
+    assert_eq!(lag.overshoot_rad, 0.0);
 }

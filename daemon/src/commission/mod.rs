@@ -481,6 +481,12 @@ fn motion(
             Step::Done(h) => break h,
             Step::Failed(e) => {
                 s.batch.clear();
+                if !was_enabled {
+                    // Some drivers may have come on before the failure: back to disabled, as found (at the pose it
+                    // rested in while disabled, so nothing falls further).
+                    s.send_frame(disable_all())?;
+                    s.pump(Duration::from_millis(50));
+                }
                 return Err(refuse("enable_failed", format!("enabling for the motion steps: {e:?}; nothing moved")));
             }
         }
