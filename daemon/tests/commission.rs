@@ -510,3 +510,46 @@ fn the_unit_and_step_rules_on_their_own() {
     assert!((lag.t95_s - (0.01 + 0.04 * 20f64.ln())).abs() <= 0.005, "{lag:?}");
     assert_eq!(lag.overshoot_rad, 0.0);
 }
+
+#[test]
+fn the_cli_commissions_over_socketcand_on_the_wall_clock() {
+    use std::io::BufRead;
+    // `hvla mock --listen` as the real arms: the same procedure through `WallLink` (real sleeps, socketcand
+    // stamps). Nothing here asserts a duration; the wall clock only paces the run (about 7 s).
+    let mut mock = Command::new(env!("CARGO_BIN_EXE_hvla"))
+        .args(["mock", "--listen", "127.0.0.1:0", "--duration-s", "120"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start hvla mock");
+    let mut line = String::new();
+    std::io::BufReader::new(mock.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let addr = line.trim().strip_prefix("listening on ").unwrap_or_else(|| panic!("first line {line:?}")).to_string();
+
+    let dir = scratch();
+    let mut table: toml::Table = toml::from_str(hvla_daemon::config::DEFAULT_CONFIG_TOML).unwrap();
+    let buses = table.get_mut("buses").and_then(|b| b.as_table_mut()).unwrap();
+    buses.insert("left".into(), format!("socketcand://{addr}/can_left").into());
+    buses.insert("right".into(), format!("socketcand://{addr}/can_right").into());
+    buses.insert("left_leader".into(), format!("socketcand://{addr}/can_left_ld").into());
+    std::fs::write(dir.join("hvla.toml"), toml::to_string(&table).unwrap()).unwrap();
+    std::fs::write(dir.join("calibration.toml"), hvla_daemon::config::DEFAULT_CALIBRATION_TOML).unwrap();
+    let out = dir.join("p.toml");
+    let run = Command::new(env!("CARGO_BIN_EXE_hvla"))
+        .args(["commission", "--arm", "left", "--allow-motion", "--allow-flash-write", "--out"])
+        .arg(&out)
+        .arg(dir.join("hvla.toml"))
+        .output()
+        .unwrap();
+    let _ = mock.kill();
+    let _ = mock.wait();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{stderr}");
+    let left = FirmwareProfileFile::load(&out).unwrap().left.unwrap();
+    assert!(left.bus.starts_with("socketcand://"));
+    assert_eq!(left.joint_max_speed_unit.value, Some(1e-3));
+    assert!(left.joint_max_speed_unit.verified && left.motor_max_accel_unit.verified);
+    assert_eq!(left.zero_variant.value, Some(ZeroVariant::Shifted2Deg));
+    assert!(left.move_j_lag.verified && left.leader_emit_hz.verified);
+    assert!(stderr.contains("written back and read back"), "{stderr}");
+}
