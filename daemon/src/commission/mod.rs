@@ -526,7 +526,7 @@ fn motion(
     if !was_enabled {
         s.send_frame(disable_all())?;
         let standby =
-            Message::ModeControl(ModeControl { control_mode: ControlMode::Standby, ..mode_control_default() });
+            Message::ModeControl(ModeControl { control_mode: ControlMode::Standby, ..ModeControl::default() });
         s.send_message(standby)?;
         s.pump(Duration::from_millis(100));
         s.lines.push("returned to the measured pose and disabled again, as found".to_string());
@@ -535,13 +535,6 @@ fn motion(
     }
     back?;
     result
-}
-
-fn mode_control_default() -> ModeControl {
-    match mode_move_j(0) {
-        Message::ModeControl(m) => ModeControl { speed_pct: 0, ..m },
-        _ => ModeControl::default(),
-    }
 }
 
 /// The flash step of protocol section 2.8: 0x475 writes a known acceleration (read back in 0x47C), 0x477
