@@ -74,7 +74,7 @@ pub enum Command {
     /// loads, and prints the calibration hash. `hvla calibrate annotate IMAGES_DIR --listen 127.0.0.1:PORT`
     /// serves the click helper.
     Calibrate(calibrate_cmd::CalibrateArgs),
-    /// Tools for recorded LeRobot v3.0 datasets.
+    /// Tools for recorded LeRobot v3.0 datasets: check, label (new calibration), project (marks on frames), export.
     #[command(subcommand)]
     Dataset(dataset_cmd::DatasetCommand),
 }

@@ -1,4 +1,5 @@
-//! `hvla dataset check DIR`: checks a LeRobot v3.0 dataset against the rules its loader relies on, naming each problem.
+//! `hvla dataset check | label | project | export`: the recorded LeRobot v3.0 dataset checked against the rules its
+//! loader relies on (here), relabeled under a new calibration, drawn on, exported (`crate::dataset`).
 //!
 //! The rules (ecosystem.md section 1.1): `timestamp = frame_index / fps` exactly, `frame_index` from 0 per episode,
 //! `index` global and contiguous, the episodes parquet agreeing with the data files and `info.json`'s totals, one
@@ -11,6 +12,10 @@ use std::process::ExitCode;
 use clap::{Args, Subcommand};
 use serde_json::Value;
 
+use crate::dataset::export::{ExportFormat, export_dataset};
+use crate::dataset::label::label_dataset;
+use crate::dataset::load_config;
+use crate::dataset::project::{ProjectOptions, project_episode};
 use crate::recorder::format::{self, QUANTILES, Values};
 use crate::recorder::store::PARTIAL;
 use crate::recorder::video;
@@ -22,6 +27,68 @@ pub enum DatasetCommand {
     ///
     /// Exit 0 when clean (prints a summary on stdout); exit 1 with each problem on its own line on stderr.
     Check(CheckArgs),
+    /// Recompute the camera-frame state (eef_pose_cam_state, the model's u) and the key-action labels from the joint
+    /// columns with FK and CONFIG's calibration, in place; records the calibration hash in each episode's
+    /// meta/hvla file. Every other column and the videos stay as recorded. Not while a recorder writes to DIR.
+    Label(LabelArgs),
+    /// Draw the key-action targets and the TCP trail (from the joints, FK and CONFIG's calibration) on an episode's
+    /// cam_high frames, one PNG per frame into PNG_DIR.
+    Project(ProjectArgs),
+    /// Export to LeRobot v2.1 (what the RoboCOIN toolkit reads) or the Cobot Magic / ALOHA HDF5 layout (builds with
+    /// the export-hdf5 feature). OUT must not exist; DIR is only read.
+    Export(ExportArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct LabelArgs {
+    /// The dataset's root directory.
+    pub dir: PathBuf,
+    /// The daemon config whose calibration applies (default: the compiled-in in-process config).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The arms' firmware version for episodes that recorded none (selects the J2/J3 zero), e.g. S-V1.8-6.
+    #[arg(long)]
+    pub firmware: Option<String>,
+}
+
+#[derive(Debug, Args)]
+pub struct ProjectArgs {
+    /// The dataset's root directory.
+    pub dir: PathBuf,
+    /// The episode index.
+    #[arg(long)]
+    pub episode: u64,
+    /// Where the PNGs go (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The daemon config whose calibration applies (default: the compiled-in in-process config).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Write every Nth frame.
+    #[arg(long, default_value_t = 1)]
+    pub step: usize,
+    /// The arms' firmware version if the episode recorded none, e.g. S-V1.8-6.
+    #[arg(long)]
+    pub firmware: Option<String>,
+    #[arg(long, default_value = "ffmpeg")]
+    pub ffmpeg: PathBuf,
+    #[arg(long, default_value = "ffprobe")]
+    pub ffprobe: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// The dataset's root directory.
+    pub dir: PathBuf,
+    #[arg(long, value_enum)]
+    pub format: ExportFormat,
+    /// The export's directory (must not exist).
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, default_value = "ffmpeg")]
+    pub ffmpeg: PathBuf,
+    #[arg(long, default_value = "ffprobe")]
+    pub ffprobe: PathBuf,
 }
 
 #[derive(Debug, Args)]
@@ -48,6 +115,64 @@ pub fn run(command: &DatasetCommand) -> ExitCode {
                 eprintln!("{}: {} problem(s)", args.dir.display(), problems.len());
                 ExitCode::FAILURE
             }
+        }
+        DatasetCommand::Label(args) => report(
+            "label",
+            load_config(args.config.as_deref())
+                .and_then(|config| label_dataset(&args.dir, &config, args.firmware.as_deref()))
+                .map(|s| {
+                    format!(
+                        "{}: relabeled {} episodes under calibration {} (TCP positions moved by up to {:.1} mm)",
+                        args.dir.display(),
+                        s.episodes,
+                        s.calibration_hash,
+                        s.max_position_change_m * 1e3
+                    )
+                }),
+        ),
+        DatasetCommand::Project(args) => {
+            let options = ProjectOptions {
+                episode: args.episode,
+                out: args.out.clone(),
+                step: args.step,
+                firmware: args.firmware.clone(),
+                ffmpeg: args.ffmpeg.clone(),
+                ffprobe: args.ffprobe.clone(),
+            };
+            report(
+                "project",
+                load_config(args.config.as_deref())
+                    .and_then(|config| project_episode(&args.dir, &config, &options))
+                    .map(|s| {
+                        if s.stored_label_error_m > 1e-3 {
+                            eprintln!(
+                                "hvla dataset project: the stored key-action labels are up to {:.1} mm from this \
+                                 calibration's: run hvla dataset label {} with this config",
+                                s.stored_label_error_m * 1e3,
+                                args.dir.display()
+                            );
+                        }
+                        format!("wrote {} PNGs of episode {} to {}", s.pngs.len(), args.episode, args.out.display())
+                    }),
+            )
+        }
+        DatasetCommand::Export(args) => report(
+            "export",
+            export_dataset(&args.dir, args.format, &args.out, &args.ffmpeg, &args.ffprobe)
+                .map(|s| format!("exported {} episodes ({} files) to {}", s.episodes, s.files, s.out.display())),
+        ),
+    }
+}
+
+fn report(what: &str, result: Result<String, String>) -> ExitCode {
+    match result {
+        Ok(line) => {
+            println!("{line}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("hvla dataset {what}: {e}");
+            ExitCode::FAILURE
         }
     }
 }

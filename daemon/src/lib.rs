@@ -8,6 +8,7 @@ pub mod cli;
 pub mod config;
 pub mod control;
 pub mod ctl_cmd;
+pub mod dataset;
 pub mod dataset_cmd;
 pub mod executor;
 pub mod gate;

@@ -311,6 +311,18 @@ impl Table {
         v.chunks_exact(14).map(|c| std::array::from_fn(|i| f64::from(c[i]))).collect()
     }
 
+    /// Replaces the camera-frame states `u` (`eef_pose_cam_state`, one 14-D row per frame): `hvla dataset label`
+    /// recomputes them under a new calibration.
+    pub fn set_cam_u(&mut self, u: &[hvla_policy::DualVector]) {
+        if let Some(Values::F32(v)) = self.column_mut("eef_pose_cam_state") {
+            for (row, src) in v.chunks_exact_mut(14).zip(u) {
+                for (x, &s) in row.iter_mut().zip(src) {
+                    *x = s as f32;
+                }
+            }
+        }
+    }
+
     /// Writes the per-arm key-action labels (`[u_left, u_right]` per row).
     pub fn set_key_actions(&mut self, labels: &[hvla_policy::DualVector]) {
         for (key, start) in [("key_action_left", 0), ("key_action_right", 7)] {

@@ -184,11 +184,20 @@ impl Dataset {
             if tasks_path.exists() {
                 ds.tasks = format::read_tasks(&tasks_path)?;
             }
-            for ep in &ds.episodes {
+            let video_keys: Vec<String> = cameras.iter().map(|c| format::video_key(*c)).collect();
+            for ep in &mut ds.episodes {
                 let side: EpisodeSidecar = read_json(&root.join(format::episode_meta_rel_path(ep.episode_index)))?;
                 if ds.videos.is_empty() {
                     ds.videos = side.videos.clone();
                 }
+                // The episodes parquet's stats columns are not read back; without them the next write_meta would
+                // drop them, so they come from the meta/hvla file (which has them all).
+                ep.stats = side
+                    .stats
+                    .iter()
+                    .filter(|(k, _)| !video_keys.contains(k))
+                    .map(|(k, v)| (k.clone(), v.clone()))
+                    .collect();
                 ds.episode_stats.push(side.stats);
             }
         }
