@@ -84,7 +84,7 @@ pub enum Command {
     /// pose and back) only with --allow-motion or a y/N answer. Skipped steps leave their items verified = false
     /// with the reason. Exit 0: the profile's path on stdout; exit 1: refused, with the named reason.
     Commission(commission_cmd::CommissionArgs),
-    /// Tools for recorded LeRobot v3.0 datasets.
+    /// Tools for recorded LeRobot v3.0 datasets: check, label (new calibration), project (marks on frames), export.
     #[command(subcommand)]
     Dataset(dataset_cmd::DatasetCommand),
 }

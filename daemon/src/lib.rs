@@ -11,6 +11,7 @@ pub mod commission_cmd;
 pub mod config;
 pub mod control;
 pub mod ctl_cmd;
+pub mod dataset;
 pub mod dataset_cmd;
 pub mod executor;
 pub mod gate;
