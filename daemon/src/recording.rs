@@ -75,6 +75,25 @@ impl EpisodeCommand {
     }
 }
 
+/// The recording options `hvla run` and `hvla teleop` share.
+#[derive(Clone, Debug, Default, clap::Args)]
+pub struct RecordArgs {
+    /// Record LeRobot v3.0 episodes into DIR (three cameras at 30 fps, the loop's state at 200 Hz); episodes are
+    /// started and saved with `hvla ctl record start|save|discard|rerecord|next`, or typed on the terminal.
+    #[arg(long, value_name = "DIR")]
+    pub record: Option<PathBuf>,
+    /// The task text of the recorded episodes.
+    #[arg(long, value_name = "TEXT", default_value = "teleoperated demonstration")]
+    pub task: String,
+    /// With --record: the run's own script records N episodes of --episode-s each (from the first tick the arms
+    /// follow: Running, and in teleop both arms engaged), then parks.
+    #[arg(long, value_name = "N")]
+    pub episodes: Option<u32>,
+    /// Length of each scripted episode (--episodes), s.
+    #[arg(long, value_name = "SECONDS", default_value_t = 5.0)]
+    pub episode_s: f64,
+}
+
 /// What `--record` asked for.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RecordingPlan {

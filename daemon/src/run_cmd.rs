@@ -71,20 +71,8 @@ pub struct RunArgs {
     /// installation, and for measuring the loop's jitter.
     #[arg(long)]
     pub hold_only: bool,
-    /// Record LeRobot v3.0 episodes into DIR (three cameras at 30 fps, the loop's state at 200 Hz); episodes are
-    /// started and saved with `hvla ctl record start|save|discard|rerecord|next`, or typed on the terminal.
-    #[arg(long, value_name = "DIR")]
-    pub record: Option<PathBuf>,
-    /// The task text of the recorded episodes.
-    #[arg(long, value_name = "TEXT", default_value = "teleoperated demonstration")]
-    pub task: String,
-    /// With --record: the run's own script records N episodes of --episode-s each (from the first tick the arms
-    /// follow), then parks.
-    #[arg(long, value_name = "N")]
-    pub episodes: Option<u32>,
-    /// Length of each scripted episode (--episodes), s.
-    #[arg(long, value_name = "SECONDS", default_value_t = 5.0)]
-    pub episode_s: f64,
+    #[command(flatten)]
+    pub recording: crate::recording::RecordArgs,
     /// Shadow mode: listen to the real arms (nothing is sent to them) and drive a simulated twin seeded with their
     /// measured pose instead, with the config's cameras; to watch a new policy or config before it moves anything.
     #[arg(long)]
@@ -378,13 +366,13 @@ fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, Str
 
     // Recording (`--record DIR`): the recorder thread first (it recovers what a crash left in DIR), then the
     // camera threads feed it and, for the policy, the frame store.
-    let (mut recording, mut recorder_cameras) = match &args.record {
+    let (mut recording, mut recorder_cameras) = match &args.recording.record {
         Some(dir) => {
             let plan = crate::recording::RecordingPlan {
                 dir: dir.clone(),
-                task: args.task.clone(),
-                auto_episodes: args.episodes,
-                auto_episode_s: args.episode_s,
+                task: args.recording.task.clone(),
+                auto_episodes: args.recording.episodes,
+                auto_episode_s: args.recording.episode_s,
             };
             let metadata = crate::recorder::EpisodeMetadata {
                 calibration_hash: Some(crate::calibrate_cmd::calibration_hash(config)),
@@ -570,7 +558,7 @@ fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, Str
     let mut both_engaged = false;
     // Simulated runs with a script (the demo, or scripted episodes) align a waiting follower by themselves: after a
     // transient stop the leaders have moved on, and nobody is there to type `hvla ctl align`.
-    let scripted_align = in_process && (matches!(mode, Mode::Teleop { demo_s: Some(_) }) || args.episodes.is_some());
+    let scripted_align = in_process && (matches!(mode, Mode::Teleop { demo_s: Some(_) }) || args.recording.episodes.is_some());
     let mut any_waiting = false;
     let mut last_align: Option<Instant> = None;
     let mut signals_seen = 0u32;

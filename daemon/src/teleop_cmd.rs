@@ -40,20 +40,8 @@ pub struct TeleopArgs {
     /// The operator socket (default `$XDG_RUNTIME_DIR/hvla.sock`); `hvla ctl align|engage|disengage|home-leaders`.
     #[arg(long, value_name = "PATH")]
     pub socket: Option<PathBuf>,
-    /// Record LeRobot v3.0 episodes into DIR: `hvla ctl record start|save|discard|rerecord|next`, or typed on the
-    /// terminal.
-    #[arg(long, value_name = "DIR")]
-    pub record: Option<PathBuf>,
-    /// The task text of the recorded episodes.
-    #[arg(long, value_name = "TEXT", default_value = "teleoperated demonstration")]
-    pub task: String,
-    /// With --record: record N episodes of --episode-s each by script (each starts once both arms are engaged),
-    /// then park.
-    #[arg(long, value_name = "N")]
-    pub episodes: Option<u32>,
-    /// Length of each scripted episode, s.
-    #[arg(long, value_name = "SECONDS", default_value_t = 5.0)]
-    pub episode_s: f64,
+    #[command(flatten)]
+    pub recording: crate::recording::RecordArgs,
 }
 
 /// How long the built-in demo runs once the pair is Running, s (the demo leaders' script is 14 s).
@@ -117,10 +105,7 @@ pub fn run(args: &TeleopArgs) -> ExitCode {
         speed_scale: None,
         socket: args.socket.clone(),
         hold_only: false,
-        record: args.record.clone(),
-        task: args.task.clone(),
-        episodes: args.episodes,
-        episode_s: args.episode_s,
+        recording: args.recording.clone(),
         shadow: false,
     };
     run_cmd::run_teleop(&config, &run_args, demo.then_some(DEMO_S))
