@@ -558,7 +558,8 @@ fn run_with(config: &Config, args: &RunArgs, mode: Mode) -> Result<ExitCode, Str
     let mut both_engaged = false;
     // Simulated runs with a script (the demo, or scripted episodes) align a waiting follower by themselves: after a
     // transient stop the leaders have moved on, and nobody is there to type `hvla ctl align`.
-    let scripted_align = in_process && (matches!(mode, Mode::Teleop { demo_s: Some(_) }) || args.recording.episodes.is_some());
+    let scripted_align =
+        in_process && (matches!(mode, Mode::Teleop { demo_s: Some(_) }) || args.recording.episodes.is_some());
     let mut any_waiting = false;
     let mut last_align: Option<Instant> = None;
     let mut signals_seen = 0u32;

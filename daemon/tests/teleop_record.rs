@@ -239,3 +239,63 @@ fn a_policy_rollout_is_recorded_the_same_way_with_its_chunks() {
     assert!(rollout[0]["obs_id"].as_u64().is_some() && rollout[0]["chunk_seq"].as_u64().is_some(), "{}", rollout[0]);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn kill_9_mid_episode_keeps_the_saved_episode_and_the_next_start_cleans_up() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    if !have_ffmpeg() {
+        return;
+    }
+    let dir = workdir("kill9");
+    let dataset = dir.join("dataset");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_hvla"))
+        .args(["teleop", "--no-rt", "--episodes", "3", "--episode-s", "2", "--task", "before the crash"])
+        .arg(dir.join("teleop.toml"))
+        .arg("--record")
+        .arg(&dataset)
+        .arg("--socket")
+        .arg(dir.join("hvla.sock"))
+        .args(["--duration-s", "60"])
+        .env("HVLA_LOG_FORMAT", "text")
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("hvla teleop runs");
+    let mut log = Vec::new();
+    let mut killed = false;
+    let mut saw_saved = false;
+    for line in BufReader::new(child.stderr.take().expect("stderr")).lines() {
+        let line = line.expect("utf-8");
+        saw_saved |= line.contains("episode 0 saved");
+        if saw_saved && !killed && line.contains("recording episode 1") {
+            // Mid-episode: a second of episode 1 is in its temp files.
+            std::thread::sleep(std::time::Duration::from_millis(1000));
+            // SAFETY: kill(2) with a valid pid of our own child and SIGKILL; no memory is involved.
+            assert_eq!(unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGKILL) }, 0);
+            killed = true;
+        }
+        log.push(line);
+    }
+    let _ = child.wait();
+    assert!(killed, "never reached episode 1:\n{}", log.join("\n"));
+    // The next daemon on the same directory recovers or deletes what the crash left, and says so.
+    let out = Command::new(env!("CARGO_BIN_EXE_hvla"))
+        .args(["teleop", "--no-rt", "--duration-s", "3"])
+        .arg(dir.join("teleop.toml"))
+        .arg("--record")
+        .arg(&dataset)
+        .arg("--socket")
+        .arg(dir.join("hvla.sock"))
+        .env("HVLA_LOG_FORMAT", "text")
+        .output()
+        .expect("hvla teleop runs again");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+    let recovery = stderr.lines().find(|l| l.contains("recording into")).expect("the recovery line");
+    assert!(recovery.contains("deleted: [") && !recovery.contains("deleted: []"), "nothing cleaned up: {recovery}");
+    let check =
+        Command::new(env!("CARGO_BIN_EXE_hvla")).args(["dataset", "check"]).arg(&dataset).output().expect("check");
+    let text = format!("{}{}", String::from_utf8_lossy(&check.stdout), String::from_utf8_lossy(&check.stderr));
+    assert_eq!(check.status.code(), Some(0), "{text}");
+    assert!(text.contains("1 episodes"), "the saved episode (and only it) is there: {text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
