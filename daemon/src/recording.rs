@@ -94,6 +94,9 @@ pub struct RecordArgs {
     pub episode_s: f64,
 }
 
+/// How long the end of a run waits for the recorder thread (and its ffmpeg children) to stop.
+pub const SHUTDOWN_WAIT: Duration = Duration::from_secs(15);
+
 /// What `--record` asked for.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RecordingPlan {
@@ -270,7 +273,22 @@ impl Recording {
                 progress.frames
             );
         }
-        self.handle.shutdown();
+        // The recorder thread finishes the encoders before it ends; a stuck ffmpeg must not keep the daemon from
+        // exiting (the arms are parked by now): wait a bounded time, then leave it, saying so. What is saved is on
+        // disk; a partial episode's temp files are deleted at the next start.
+        let handle = self.handle.clone();
+        let (tx, rx) = mpsc::channel();
+        let _ = thread::Builder::new().name("hvla-rec-stop".into()).spawn(move || {
+            handle.shutdown();
+            let _ = tx.send(());
+        });
+        if rx.recv_timeout(SHUTDOWN_WAIT).is_err() {
+            tracing::warn!(
+                "recording: the recorder did not stop within {} s (an encoder is behind); exiting anyway — the \
+                 saved episodes are on disk, and the next start with this --record directory cleans up the rest",
+                SHUTDOWN_WAIT.as_secs()
+            );
+        }
         progress
     }
 }
