@@ -59,10 +59,11 @@
 //! let (server, requests) = OperatorServer::bind(&path)?;
 //! loop {
 //!     for pending in take_requests(&requests) {
-//!         let reply = match pending.request {
+//!         let reply = match &pending.request {
 //!             OperatorRequest::Status => OperatorReply::Status(StatusSnapshot::default()),
 //!             OperatorRequest::Command(cmd) => OperatorReply::Accepted { detail: format!("{cmd:?} sent") },
 //!             OperatorRequest::Speed(s) => OperatorReply::Accepted { detail: format!("speed {s}") },
+//!             other => OperatorReply::Refused { reason: format!("{other:?} is not handled here") },
 //!         };
 //!         pending.answer(reply);
 //!     }
