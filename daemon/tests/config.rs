@@ -149,6 +149,10 @@ fn every_sections_unknown_key_is_refused_by_name() {
         "gripper",
         "telemetry",
         "kinematics",
+        "teleop",
+        "teleop.left",
+        "cameras",
+        "mock.left_leader",
     ];
     for section in sections {
         let e = load_with(&format!("[{section}]\nbogus_key_s = 1\n")).unwrap_err();
@@ -531,4 +535,21 @@ fn the_resolved_toml_loads_back_into_the_same_config() {
     assert_eq!(loaded.collision.obstacles.len(), 1);
     assert_eq!(loaded.gripper.open_m, Some(0.07));
     assert_eq!(loaded.control.cpu, Some(3));
+}
+
+#[test]
+fn bad_teleop_camera_and_leader_values_are_named() {
+    let keys = |text: &str| -> Vec<String> { problems(load_with(text)).into_iter().map(|e| e.key).collect() };
+    let k = keys(
+        "[teleop]\nengage_tol_rad = 2.0\nleader_stale_s = 0.0\nlimit_margin_rad = 0.01\n[teleop.left]\nsign = [1.0, 2.0, 1.0, 1.0, 1.0, 1.0]\n",
+    );
+    for key in ["teleop.engage_tol_rad", "teleop.leader_stale_s", "teleop.limit_margin_rad", "teleop.left.sign[1]"] {
+        assert!(k.iter().any(|x| x == key), "{key} not named in {k:?}");
+    }
+    let k = keys("[cameras]\nfps = 0\ncam_high = \"usb:3\"\n");
+    assert!(k.iter().any(|x| x == "cameras.fps") && k.iter().any(|x| x == "cameras.cam_high"), "{k:?}");
+    let k = keys(
+        "[mock.left_leader]\nhold_q_rad = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\nsamples = [[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]]\n",
+    );
+    assert!(k.iter().any(|x| x == "mock.left_leader"), "{k:?}");
 }
