@@ -66,6 +66,25 @@ fn workdir(tag: &str) -> PathBuf {
     dir
 }
 
+/// `hvla MODE ARGS… DIR/teleop.toml --record DIR/dataset --socket DIR/hvla.sock`, plain-text logs.
+fn hvla_recording(dir: &Path, args: &[&str]) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_hvla"));
+    cmd.args(args)
+        .arg(dir.join("teleop.toml"))
+        .arg("--record")
+        .arg(dir.join("dataset"))
+        .arg("--socket")
+        .arg(dir.join("hvla.sock"))
+        .env("HVLA_LOG_FORMAT", "text");
+    cmd
+}
+
+/// `hvla dataset check DATASET`: its exit code and everything it printed.
+fn dataset_check(dataset: &Path) -> (Option<i32>, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_hvla")).args(["dataset", "check"]).arg(dataset).output().expect("check");
+    (out.status.code(), format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)))
+}
+
 #[test]
 fn teleop_records_two_episodes_that_pass_the_dataset_checks() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
@@ -74,17 +93,13 @@ fn teleop_records_two_episodes_that_pass_the_dataset_checks() {
     }
     let dir = workdir("e2e");
     let dataset = dir.join("dataset");
-    let out = Command::new(env!("CARGO_BIN_EXE_hvla"))
-        .args(["teleop", "--no-rt", "--episodes", "2", "--episode-s", "2", "--task", "raise both arms"])
-        .arg(dir.join("teleop.toml"))
-        .arg("--record")
-        .arg(&dataset)
-        .arg("--socket")
-        .arg(dir.join("hvla.sock"))
-        .args(["--duration-s", "60"])
-        .env("HVLA_LOG_FORMAT", "text")
-        .output()
-        .expect("hvla teleop runs");
+    let out = hvla_recording(
+        &dir,
+        &["teleop", "--no-rt", "--episodes", "2", "--episode-s", "2", "--task", "raise both arms"],
+    )
+    .args(["--duration-s", "60"])
+    .output()
+    .expect("hvla teleop runs");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(0), "{stderr}");
     for expected in [
@@ -96,10 +111,8 @@ fn teleop_records_two_episodes_that_pass_the_dataset_checks() {
     ] {
         assert!(stderr.contains(expected), "missing {expected:?} in:\n{stderr}");
     }
-    let check =
-        Command::new(env!("CARGO_BIN_EXE_hvla")).args(["dataset", "check"]).arg(&dataset).output().expect("check");
-    let text = format!("{}{}", String::from_utf8_lossy(&check.stdout), String::from_utf8_lossy(&check.stderr));
-    assert_eq!(check.status.code(), Some(0), "{text}");
+    let (code, text) = dataset_check(&dataset);
+    assert_eq!(code, Some(0), "{text}");
     assert!(text.contains("2 episodes"), "{text}");
     // The episodes carry the run's metadata: teleop as the source, the calibration hash, both firmware versions.
     let meta = std::fs::read_to_string(dataset.join("meta/hvla/episode-000000.json")).expect("episode metadata");
@@ -136,14 +149,7 @@ fn record_requests_through_the_operator_api() {
     let dir = workdir("ctl");
     let dataset = dir.join("dataset");
     let socket = dir.join("hvla.sock");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_hvla"))
-        .args(["teleop", "--no-rt", "--duration-s", "60"])
-        .arg(dir.join("teleop.toml"))
-        .arg("--record")
-        .arg(&dataset)
-        .arg("--socket")
-        .arg(&socket)
-        .env("HVLA_LOG_FORMAT", "text")
+    let mut child = hvla_recording(&dir, &["teleop", "--no-rt", "--duration-s", "60"])
         .stderr(Stdio::piped())
         .spawn()
         .expect("hvla teleop runs");
@@ -196,10 +202,8 @@ fn record_requests_through_the_operator_api() {
     assert!(replies[3].1.contains("episode 1 saved: \"wave goodbye\""), "{:?}", replies[3]);
     assert_eq!(replies[4].0, Some(1), "{:?}", replies[4]);
     assert!(replies[4].2.contains("not an episode command"), "{:?}", replies[4]);
-    let check =
-        Command::new(env!("CARGO_BIN_EXE_hvla")).args(["dataset", "check"]).arg(&dataset).output().expect("check");
-    let text = format!("{}{}", String::from_utf8_lossy(&check.stdout), String::from_utf8_lossy(&check.stderr));
-    assert_eq!(check.status.code(), Some(0), "{text}");
+    let (code, text) = dataset_check(&dataset);
+    assert_eq!(code, Some(0), "{text}");
     assert!(text.contains("2 episodes") && text.contains("2 tasks"), "{text}");
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -212,22 +216,17 @@ fn a_policy_rollout_is_recorded_the_same_way_with_its_chunks() {
     }
     let dir = workdir("rollout");
     let dataset = dir.join("dataset");
-    let out = Command::new(env!("CARGO_BIN_EXE_hvla"))
-        .args(["run", "--no-rt", "--episodes", "1", "--episode-s", "2", "--task", "demo pick and place"])
-        .arg(dir.join("teleop.toml"))
-        .arg("--record")
-        .arg(&dataset)
-        .arg("--socket")
-        .arg(dir.join("hvla.sock"))
-        .env("HVLA_LOG_FORMAT", "text")
-        .output()
-        .expect("hvla run runs");
+    let out = hvla_recording(
+        &dir,
+        &["run", "--no-rt", "--episodes", "1", "--episode-s", "2", "--task", "demo pick and place"],
+    )
+    .output()
+    .expect("hvla run runs");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(0), "{stderr}");
     assert!(stderr.contains("episode 0 saved: \"demo pick and place\""), "{stderr}");
-    let check =
-        Command::new(env!("CARGO_BIN_EXE_hvla")).args(["dataset", "check"]).arg(&dataset).output().expect("check");
-    assert_eq!(check.status.code(), Some(0), "{}", String::from_utf8_lossy(&check.stderr));
+    let (code, text) = dataset_check(&dataset);
+    assert_eq!(code, Some(0), "{text}");
     let meta: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(dataset.join("meta/hvla/episode-000000.json")).expect("episode metadata"),
     )
@@ -248,18 +247,14 @@ fn kill_9_mid_episode_keeps_the_saved_episode_and_the_next_start_cleans_up() {
     }
     let dir = workdir("kill9");
     let dataset = dir.join("dataset");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_hvla"))
-        .args(["teleop", "--no-rt", "--episodes", "3", "--episode-s", "2", "--task", "before the crash"])
-        .arg(dir.join("teleop.toml"))
-        .arg("--record")
-        .arg(&dataset)
-        .arg("--socket")
-        .arg(dir.join("hvla.sock"))
-        .args(["--duration-s", "60"])
-        .env("HVLA_LOG_FORMAT", "text")
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("hvla teleop runs");
+    let mut child = hvla_recording(
+        &dir,
+        &["teleop", "--no-rt", "--episodes", "3", "--episode-s", "2", "--task", "before the crash"],
+    )
+    .args(["--duration-s", "60"])
+    .stderr(Stdio::piped())
+    .spawn()
+    .expect("hvla teleop runs");
     let mut log = Vec::new();
     let mut killed = false;
     let mut saw_saved = false;
@@ -278,24 +273,14 @@ fn kill_9_mid_episode_keeps_the_saved_episode_and_the_next_start_cleans_up() {
     let _ = child.wait();
     assert!(killed, "never reached episode 1:\n{}", log.join("\n"));
     // The next daemon on the same directory recovers or deletes what the crash left, and says so.
-    let out = Command::new(env!("CARGO_BIN_EXE_hvla"))
-        .args(["teleop", "--no-rt", "--duration-s", "3"])
-        .arg(dir.join("teleop.toml"))
-        .arg("--record")
-        .arg(&dataset)
-        .arg("--socket")
-        .arg(dir.join("hvla.sock"))
-        .env("HVLA_LOG_FORMAT", "text")
-        .output()
-        .expect("hvla teleop runs again");
+    let out =
+        hvla_recording(&dir, &["teleop", "--no-rt", "--duration-s", "3"]).output().expect("hvla teleop runs again");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(0), "{stderr}");
     let recovery = stderr.lines().find(|l| l.contains("recording into")).expect("the recovery line");
     assert!(recovery.contains("deleted: [") && !recovery.contains("deleted: []"), "nothing cleaned up: {recovery}");
-    let check =
-        Command::new(env!("CARGO_BIN_EXE_hvla")).args(["dataset", "check"]).arg(&dataset).output().expect("check");
-    let text = format!("{}{}", String::from_utf8_lossy(&check.stdout), String::from_utf8_lossy(&check.stderr));
-    assert_eq!(check.status.code(), Some(0), "{text}");
+    let (code, text) = dataset_check(&dataset);
+    assert_eq!(code, Some(0), "{text}");
     assert!(text.contains("1 episodes"), "the saved episode (and only it) is there: {text}");
     let _ = std::fs::remove_dir_all(&dir);
 }
